@@ -1,0 +1,22 @@
+# vitlctl: the composed flight.  Pick an option per group on the command line
+# (estimator=truth, controller.kx=[10,10,12], ...) and add a mission with
+# +mission=outback.  Defaults fly the simulated vehicle on simulated sensors.
+defaults:
+  - vitl_schema
+  - vehicle: fdcl_quad
+  - controller: geometric
+  - estimator: mocap
+  - runtime: sim
+  - hardware: mock
+  - _self_
+
+seed: 0
+
+hydra:
+  run:
+    dir: runs/${now:%Y-%m-%d}/${now:%H-%M-%S}-${mission.name}
+  sweep:
+    dir: runs/multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
+    subdir: ${hydra.job.num}
+  job:
+    chdir: false

@@ -1,0 +1,63 @@
+"""The outback mission flown closed-loop in simulated time."""
+
+import json
+
+import numpy as np
+import pytest
+
+from vitlctl.config import compose
+from vitlctl.evaluation import PAPER_MAE
+from vitlctl.pipeline import run_flight
+from vitlctl.records import read_topics
+
+
+@pytest.fixture(scope="module")
+def outback_truth(tmp_path_factory):
+    out = tmp_path_factory.mktemp("outback_truth")
+    return run_flight(compose(["+mission=outback", "estimator=truth"]), out)
+
+
+def test_control_with_perfect_state_is_a_small_fraction_of_the_paper(outback_truth):
+    m = outback_truth.metrics
+    assert m["stop_reason"] == "mission_complete"
+    for q in ("position", "velocity", "attitude_deg"):
+        assert m["control"][q]["mae"] < 0.1 * PAPER_MAE["control"][q], (q, m["control"][q])
+        assert m["estimation"][q]["mae"] == 0.0
+
+
+def test_run_folder_holds_config_log_and_metrics(outback_truth):
+    out = outback_truth.out_dir
+    assert "name: outback" in (out / "config.yaml").read_text()
+    m = json.loads((out / "metrics.json").read_text())
+    for part in ("estimation", "control"):
+        for q in ("position", "velocity", "attitude_deg"):
+            assert set(m[part][q]) == {"mse", "rmse", "mae"}
+    assert m["duration_s"] > 90 and m["wall_s"] > 0
+    topics = read_topics(out / "flight.mcap")
+    assert set(topics) == {"truth", "imu", "mocap", "desired", "estimate", "command"}
+    n = len(topics["truth"]["t"])
+    assert n == int(round(m["duration_s"] / 0.005)) + 1
+    assert outback_truth.topic_counts["truth"] == n
+    # mocap arrives 5 ms after capture
+    mc = topics["mocap"]
+    assert np.allclose(mc["t_arrival"] - mc["t"], 0.005, atol=1e-9)
+    # the log reproduces the printed metrics
+    from vitlctl.evaluation import align, evaluate
+
+    again = evaluate(align(topics["truth"], topics["estimate"], topics["desired"], topics["command"], 0.005))
+    assert np.isclose(again["control"]["position"]["mae"], m["control"]["position"]["mae"], rtol=1e-9)
+
+
+def test_mocap_estimator_flies_the_mission(tmp_path):
+    m = run_flight(compose(["+mission=outback", "estimator=mocap", "run.record=false"]), tmp_path).metrics
+    assert m["stop_reason"] == "mission_complete"
+    assert m["estimation"]["position"]["mae"] < 0.005
+    assert m["control"]["position"]["mae"] < 0.1 * PAPER_MAE["control"]["position"]
+
+
+def test_seed_reproducibility(tmp_path):
+    a = run_flight(compose(["+mission=hover", "mission.hover_s=1", "run.record=false"]), tmp_path / "a").metrics
+    b = run_flight(compose(["+mission=hover", "mission.hover_s=1", "run.record=false"]), tmp_path / "b").metrics
+    c = run_flight(compose(["+mission=hover", "mission.hover_s=1", "run.record=false", "seed=7"]), tmp_path / "c").metrics
+    assert a["estimation"] == b["estimation"] and a["control"] == b["control"]
+    assert a["estimation"] != c["estimation"]

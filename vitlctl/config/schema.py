@@ -1,0 +1,199 @@
+"""Structured-config schemas: one dataclass per config group option.
+
+Each YAML option in ``conf/`` starts from its schema (``defaults: [/schema/...]``),
+so Hydra rejects an unknown key or a wrong type while composing; the ranges in
+the field metadata and each schema's ``check()`` are enforced by
+``vitlctl.config.validate`` before anything runs.  ``_target_`` names the class
+that the pipeline builds from the option (it receives this config object).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from hydra.core.config_store import ConfigStore
+from omegaconf import MISSING
+
+from vitlctl.config.fields import fld
+
+# --------------------------------------------------------------------------- vehicle
+
+
+@dataclass
+class VehicleConfig:
+    """The airframe.  Figures for FDCL's (GWU) ~2 kg lab quadrotor, see conf/vehicle/fdcl_quad.yaml."""
+
+    _target_: str = "vitlctl.vehicle.Quadrotor"
+    name: str = fld("quad", "vehicle name")
+    mass_kg: float = fld(1.95, "total mass", unit="kg", gt=0)
+    inertia_kgm2: list[float] = fld([0.02, 0.02, 0.04], "principal inertia Jxx, Jyy, Jzz", unit="kg m^2", gt=0, length=3)
+    frame: str = fld("plus", "rotor layout: 'plus' (rotor 1 on +x) or 'x' (rotor 1 at +45 deg)", choices=("plus", "x"))
+    arm_length_m: float = fld(0.23, "CoM to rotor axis distance", unit="m", gt=0)
+    thrust_coeff: float = fld(1.48e-5, "rotor thrust = thrust_coeff * w^2", unit="N s^2/rad^2", gt=0)
+    torque_to_thrust_m: float = fld(0.0135, "rotor reaction torque per newton of thrust", unit="m", gt=0)
+    motor_tau_s: float = fld(0.03, "first-order motor speed time constant", unit="s", gt=0)
+    rotor_speed_min_rad_s: float = fld(0.0, "lowest rotor speed while armed", unit="rad/s", ge=0)
+    rotor_speed_max_rad_s: float = fld(920.0, "highest rotor speed (loaded, full throttle)", unit="rad/s", gt=0)
+    drag_coeff_ns_per_m: float = fld(0.0, "linear translational drag coefficient", unit="N s/m", ge=0)
+    gear_height_m: float = fld(0.1, "CoM height above the deck when resting on the gear", unit="m", ge=0)
+    marker_offset_m: list[float] = fld([0.0, 0.0, 0.08], "Vicon marker-frame origin in the body frame", unit="m", length=3)
+
+    def check(self) -> list[str]:
+        errs = []
+        if self.rotor_speed_max_rad_s <= self.rotor_speed_min_rad_s:
+            errs.append(f"rotor_speed_max_rad_s: must exceed rotor_speed_min_rad_s ({self.rotor_speed_min_rad_s})")
+        lift = 4.0 * self.thrust_coeff * self.rotor_speed_max_rad_s**2
+        weight = self.mass_kg * 9.81
+        if lift <= weight:
+            errs.append(f"thrust_coeff: the rotors cannot lift the vehicle ({lift:.1f} N max < {weight:.1f} N weight)")
+        return errs
+
+
+# --------------------------------------------------------------------------- mission
+
+
+@dataclass
+class LegConfig:
+    """One straight leg of a mission at mission altitude."""
+
+    length_m: float = fld(7.5, "leg length", unit="m", ge=0)
+    heading_deg: float = fld(180.0, "leg direction in the ship frame (0 = toward the bow, 90 = to port)", unit="deg")
+    speed_mps: float = fld(0.5, "peak speed along the leg", unit="m/s", gt=0)
+    hover_s: float = fld(3.0, "hover at the end of the leg", unit="s", ge=0)
+
+
+@dataclass
+class MissionConfig:
+    """A mission: idle, take off, fly legs, land.  Missions are configs (conf/mission/)."""
+
+    name: str = fld("hover", "mission name (names the run folder)")
+    start_xy_m: list[float] = fld([0.0, 0.0], "take-off point on the deck in the ship frame", unit="m", length=2)
+    altitude_m: float = fld(1.0, "cruise height of the CoM above the deck", unit="m", gt=0)
+    yaw_deg: float = fld(0.0, "constant heading in the ship frame (0 = facing the bow)", unit="deg")
+    leg_length_m: float = fld(0.0, "leg length the mission's legs refer to", unit="m", ge=0)
+    speed_mps: float = fld(0.5, "peak leg speed the mission's legs refer to", unit="m/s", gt=0)
+    climb_speed_mps: float = fld(0.3, "peak vertical speed of take-off and landing", unit="m/s", gt=0)
+    accel_limit_mps2: float = fld(1.0, "peak acceleration of any move", unit="m/s^2", gt=0)
+    idle_s: float = fld(1.0, "time on the deck before take-off", unit="s", ge=0)
+    hover_s: float = fld(3.0, "hover after take-off (and after each leg unless the leg says otherwise)", unit="s", ge=0)
+    settle_s: float = fld(1.0, "time on the deck after landing before the run ends", unit="s", ge=0)
+    legs: list[LegConfig] = field(default_factory=list)
+
+
+# --------------------------------------------------------------------------- controller
+
+
+@dataclass
+class GeometricControllerConfig:
+    """Geometric tracking controller on SE(3) (Lee, Leok, McClamroch 2010)."""
+
+    _target_: str = "vitlctl.nodes.controller.GeometricController"
+    rate_hz: float = fld(200.0, "control rate", unit="Hz", gt=0)
+    kx: list[float] = fld([16.0, 16.0, 20.0], "position gain per axis", unit="N/m", gt=0, length=3)
+    kv: list[float] = fld([12.0, 12.0, 12.0], "velocity gain per axis", unit="N s/m", gt=0, length=3)
+    kr: list[float] = fld([1.6, 1.6, 0.6], "attitude gain per body axis", unit="N m/rad", gt=0, length=3)
+    kw: list[float] = fld([0.4, 0.4, 0.1], "angular-rate gain per body axis", unit="N m s/rad", gt=0, length=3)
+    ki_x: float = fld(0.0, "position integral gain (0 disables)", unit="N/(m s)", ge=0)
+    ki_x_limit: float = fld(1.0, "saturation of the position integral state", unit="m s", gt=0)
+    ki_r: float = fld(0.0, "attitude integral gain (0 disables)", unit="N m/(rad s)", ge=0)
+    ki_r_limit: float = fld(0.5, "saturation of the attitude integral state", unit="rad s", gt=0)
+
+
+# --------------------------------------------------------------------------- estimators
+
+
+@dataclass
+class TruthEstimatorConfig:
+    """Passes the plant's true state through (an upper bound for every other estimator)."""
+
+    _target_: str = "vitlctl.nodes.estimators.TruthEstimator"
+
+
+@dataclass
+class MocapEstimatorConfig:
+    """Vicon pose, finite-difference velocity, gyro rate."""
+
+    _target_: str = "vitlctl.nodes.estimators.MocapEstimator"
+    velocity_window: int = fld(10, "Vicon samples in the least-squares velocity fit", ge=2)
+
+
+# --------------------------------------------------------------------------- runtime
+
+
+@dataclass
+class SimRuntimeConfig:
+    """Deterministic simulated-time executor (faster than real time)."""
+
+    _target_: str = "vitlctl.runtime.sim.SimRuntime"
+    dt_s: float = fld(0.005, "base tick: IMU, Vicon and control period", unit="s", gt=0, le=0.1)
+    plant_substeps: int = fld(1, "integration steps of the plant per tick", ge=1)
+    max_duration_s: float = fld(1800.0, "stop the run after this much simulated time at the latest", unit="s", gt=0)
+
+
+# --------------------------------------------------------------------------- ship and run
+
+
+@dataclass
+class ShipConfig:
+    """Where the (static, level) virtual ship sits in the lab's world frame."""
+
+    position_in_world_m: list[float] = fld([0.0, 0.0, 0.0], "origin of S in W", unit="m", length=3)
+    yaw_in_world_deg: float = fld(0.0, "heading of the ship's x axis in W", unit="deg")
+
+
+@dataclass
+class RunConfig:
+    """What a run writes."""
+
+    record: bool = fld(True, "write the MCAP log of every topic")
+    print_table: bool = fld(True, "print the evaluation table at the end")
+
+
+@dataclass
+class VitlConfig:
+    """The root: one field per config group plus run-wide settings."""
+
+    vehicle: VehicleConfig = MISSING
+    controller: Any = MISSING
+    estimator: Any = MISSING
+    runtime: Any = MISSING
+    hardware: Any = MISSING
+    mission: MissionConfig = field(default_factory=MissionConfig)
+    ship: ShipConfig = field(default_factory=ShipConfig)
+    run: RunConfig = field(default_factory=RunConfig)
+    seed: int = fld(0, "seed of every random generator in the run (each component derives its own stream)", ge=0)
+
+
+# Schemas that YAML options extend, by group.
+GROUP_SCHEMAS: dict[str, dict[str, type]] = {
+    "vehicle": {"quadrotor": VehicleConfig},
+    "controller": {"geometric": GeometricControllerConfig},
+    "estimator": {"truth": TruthEstimatorConfig, "mocap": MocapEstimatorConfig},
+    "runtime": {"sim": SimRuntimeConfig},
+}
+
+
+def register(cs: ConfigStore | None = None) -> None:
+    """Store the root schema and every group schema under ``schema/<group>/<name>``."""
+    cs = cs or ConfigStore.instance()
+    cs.store(name="vitl_schema", node=VitlConfig)
+    for group, options in GROUP_SCHEMAS.items():
+        for name, node in options.items():
+            cs.store(group=f"schema/{group}", name=name, node=node)
+
+
+__all__ = [
+    "VehicleConfig",
+    "LegConfig",
+    "MissionConfig",
+    "GeometricControllerConfig",
+    "TruthEstimatorConfig",
+    "MocapEstimatorConfig",
+    "SimRuntimeConfig",
+    "ShipConfig",
+    "RunConfig",
+    "VitlConfig",
+    "GROUP_SCHEMAS",
+    "register",
+]

@@ -1,0 +1,34 @@
+"""The Hydra job behind ``vitlctl fly``: one flight per (multi)run job."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import hydra
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig
+from rich.console import Console
+
+from vitlctl.config import CONF_DIR, VERSION_BASE, ensure_registered
+from vitlctl.evaluation import print_table
+from vitlctl.pipeline import run_flight
+
+
+def task(cfg: DictConfig) -> dict:
+    """Fly the composed config into Hydra's output dir; returns the metrics."""
+    ensure_registered()
+    out_dir = Path(HydraConfig.get().runtime.output_dir)
+    result = run_flight(cfg, out_dir)
+    console = Console()
+    m = result.metrics
+    if cfg.run.print_table:
+        print_table(m, console, title=f"{cfg.mission.name}: estimator={HydraConfig.get().runtime.choices.get('estimator')}")
+    console.print(
+        f"{m['duration_s']:.1f} s simulated in {m['wall_s']:.2f} s ({m['real_time_factor']:.0f}x real time), "
+        f"stop: {m['stop_reason']}; run folder: {out_dir}",
+        highlight=False,
+    )
+    return m
+
+
+hydra_entry = hydra.main(config_path=str(CONF_DIR), config_name="config", version_base=VERSION_BASE)(task)

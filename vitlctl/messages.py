@@ -1,0 +1,113 @@
+"""The one message vocabulary, shared by both runtimes and the log.
+
+Every message carries ``t``: the time it describes (capture time for sensor
+data, not arrival time), in seconds on the run's clock.  Frames follow
+``vitlctl.frames``: poses in the ship frame S unless a field says otherwise,
+rotations as 3x3 ``R_ab`` matrices, angular rates in the body frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+
+@dataclass(frozen=True, slots=True)
+class State:
+    """True vehicle state from the plant (``/truth``)."""
+
+    t: float
+    x: np.ndarray  # p_SB [m]
+    v: np.ndarray  # [m/s] in S
+    R: np.ndarray  # R_SB
+    omega: np.ndarray  # body rate [rad/s]
+    rotor_speed: np.ndarray  # 4 rotors [rad/s]
+    specific_force: np.ndarray  # accelerometer truth in B [m/s^2]
+    on_ground: bool
+
+
+@dataclass(frozen=True, slots=True)
+class ImuSample:
+    """One IMU reading in the body frame (``/imu``)."""
+
+    t: float
+    gyro: np.ndarray  # [rad/s]
+    accel: np.ndarray  # specific force [m/s^2]
+
+
+@dataclass(frozen=True, slots=True)
+class MocapPose:
+    """Motion-capture pose of the marker frame in the world frame W (``/mocap``)."""
+
+    t: float  # capture time
+    p: np.ndarray  # p_WM [m]
+    R: np.ndarray  # R_WM
+
+
+@dataclass(frozen=True, slots=True)
+class Desired:
+    """The mission's desired flat outputs at ``t`` (``/desired``)."""
+
+    t: float
+    x: np.ndarray
+    v: np.ndarray
+    a: np.ndarray
+    jerk: np.ndarray
+    snap: np.ndarray
+    b1: np.ndarray  # desired heading direction in S
+    phase: str
+
+
+@dataclass(frozen=True, slots=True)
+class Estimate:
+    """Current-time state estimate (``/estimate``)."""
+
+    t: float
+    x: np.ndarray
+    v: np.ndarray
+    R: np.ndarray
+    omega: np.ndarray
+    bias_accel: np.ndarray
+    cov_diag: np.ndarray  # diagonal of the error covariance (empty when the estimator has none)
+
+
+@dataclass(frozen=True, slots=True)
+class Command:
+    """Controller output (``/command``): wrench, rotor commands and the attitude it asked for."""
+
+    t: float
+    thrust: float  # [N]
+    moment: np.ndarray  # [N m] in B
+    rotor_speed_cmd: np.ndarray  # [rad/s]
+    R_c: np.ndarray  # commanded attitude R_SBc
+    armed: bool
+
+
+@dataclass(frozen=True, slots=True)
+class Event:
+    """Something that happened (``/events``): phase changes, rejections, restarts."""
+
+    t: float
+    kind: str
+    detail: str
+
+
+MESSAGE_TYPES: dict[str, type] = {
+    cls.__name__: cls for cls in (State, ImuSample, MocapPose, Desired, Estimate, Command, Event)
+}
+
+
+def field_names(cls: type) -> tuple[str, ...]:
+    return tuple(f.name for f in fields(cls))
+
+
+def from_dict(cls: type, d: dict):
+    """Rebuild a message from its decoded JSON dict (lists become float arrays)."""
+    kwargs = {}
+    for f in fields(cls):
+        val = d[f.name]
+        if isinstance(val, list):
+            val = np.asarray(val, dtype=float)
+        kwargs[f.name] = val
+    return cls(**kwargs)

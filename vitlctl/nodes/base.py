@@ -1,0 +1,25 @@
+"""The node interface shared by the simulated-time and real-time runtimes."""
+
+from __future__ import annotations
+
+from typing import Any, Protocol
+
+
+class Bus(Protocol):
+    def publish(self, topic: str, msg: Any, delay_s: float = 0.0) -> None:
+        """Send ``msg`` on ``topic``; ``delay_s`` models a link or sensor latency."""
+
+
+class Node:
+    """Base class: a name, a tick period, and the topics it reads and writes."""
+
+    name: str = "node"
+    period_s: float | None = None
+    subscribes: tuple[str, ...] = ()
+    publishes: tuple[str, ...] = ()
+
+    def on_message(self, topic: str, msg: Any, t: float) -> None:
+        """Handle a message on a subscribed topic arriving at time ``t``."""
+
+    def tick(self, t: float, bus: Bus) -> None:
+        """Periodic work at time ``t``."""

@@ -1,0 +1,59 @@
+"""The mission node: publishes the desired trajectory of the configured mission."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from vitlctl.config.schema import MissionConfig
+from vitlctl.core.trajectory import Leg, Trajectory, plan_mission
+from vitlctl.messages import Desired
+from vitlctl.nodes.base import Bus, Node
+
+
+def plan(cfg: MissionConfig, gear_height_m: float) -> Trajectory:
+    """The trajectory a mission config describes (CoM heights: deck rest = gear height)."""
+    legs = [Leg(float(l.length_m), float(l.heading_deg), float(l.speed_mps), float(l.hover_s)) for l in cfg.legs]
+    return plan_mission(
+        start_xy_m=cfg.start_xy_m,
+        ground_z_m=gear_height_m,
+        altitude_m=cfg.altitude_m,
+        legs=legs,
+        climb_speed_mps=cfg.climb_speed_mps,
+        accel_limit_mps2=cfg.accel_limit_mps2,
+        idle_s=cfg.idle_s,
+        hover_s=cfg.hover_s,
+        yaw_deg=cfg.yaw_deg,
+    )
+
+
+class MissionNode(Node):
+    """Samples the trajectory on its tick grid once, then publishes one sample per tick."""
+
+    name = "mission"
+    publishes = ("desired",)
+
+    def __init__(self, cfg: MissionConfig, trajectory: Trajectory, period_s: float):
+        self.cfg = cfg
+        self.trajectory = trajectory
+        self.period_s = period_s
+        self.end_s = trajectory.duration_s + cfg.settle_s
+        n = int(np.ceil(self.end_s / period_s)) + 2
+        self._grid = trajectory.sample(np.arange(n) * period_s)
+        self._names = trajectory.phase_names()
+        self._b1 = np.array([np.cos(trajectory.yaw_rad), np.sin(trajectory.yaw_rad), 0.0])
+        self.phase = self._names[0]
+
+    def tick(self, t: float, bus: Bus) -> None:
+        k = min(int(round(t / self.period_s)), len(self._grid.t) - 1)
+        g = self._grid
+        if abs(g.t[k] - t) > 1e-9:
+            g = self.trajectory.sample([t])
+            k = 0
+        self.phase = self._names[int(g.phase_index[k])]
+        bus.publish(
+            "desired",
+            Desired(t, g.pos[k], g.vel[k], g.acc[k], g.jerk[k], g.snap[k], self._b1, self.phase),
+        )
+
+    def complete(self, t: float) -> bool:
+        return t >= self.end_s

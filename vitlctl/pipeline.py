@@ -1,0 +1,221 @@
+"""The one place that wires a flight: builds every node from its config and runs the graph.
+
+The process graph (``pipelines/<name>.yaml``) says which nodes exist, their
+role and their order within a tick; this module builds each from its config
+group via ``_target_``, checks the graph against what the nodes declare, and
+hands the ordered nodes to the configured runtime.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+from omegaconf import DictConfig, OmegaConf
+
+from vitlctl import messages
+from vitlctl.config import ConfigError, build, validate
+from vitlctl.config.schema import VitlConfig
+from vitlctl.core.trajectory import Trajectory
+from vitlctl.evaluation import align, evaluate
+from vitlctl.frames import Pose
+from vitlctl.nodes.base import Node
+from vitlctl.nodes.mission import MissionNode, plan
+from vitlctl.records import McapRecorder
+from vitlctl.vehicle import Quadrotor
+
+PIPELINES_DIR = Path(__file__).resolve().parents[1] / "pipelines"
+
+
+@dataclass(frozen=True)
+class GraphNode:
+    name: str
+    role: str
+    built_from: str
+
+
+@dataclass(frozen=True)
+class Graph:
+    name: str
+    roles: dict[str, str]
+    topics: dict[str, str]
+    nodes: tuple[GraphNode, ...]
+
+
+def load_graph(name: str = "vitl") -> Graph:
+    path = PIPELINES_DIR / f"{name}.yaml"
+    if not path.is_file():
+        raise ConfigError(f"pipeline {name!r}: no file {path}")
+    raw = yaml.safe_load(path.read_text())
+    nodes = tuple(GraphNode(**n) for n in raw["nodes"])
+    graph = Graph(raw["name"], dict(raw["roles"]), dict(raw["topics"]), nodes)
+    for n in graph.nodes:
+        if n.role not in graph.roles:
+            raise ConfigError(f"pipeline {name}: node {n.name!r} has unknown role {n.role!r}")
+    for topic, type_name in graph.topics.items():
+        if type_name not in messages.MESSAGE_TYPES:
+            raise ConfigError(f"pipeline {name}: topic {topic!r} has unknown message type {type_name!r}")
+    return graph
+
+
+def check_graph(graph: Graph, built: dict[str, Node]) -> list[Node]:
+    """Nodes in graph order, after checking names and that every input has a producer."""
+    names = [n.name for n in graph.nodes]
+    missing = [n for n in names if n not in built]
+    if missing:
+        raise ConfigError(f"pipeline {graph.name}: nodes {missing} were not built by the config")
+    ordered = [built[n] for n in names]
+    produced = {t for n in ordered for t in n.publishes}
+    for n in ordered:
+        for t in n.subscribes:
+            if t not in graph.topics:
+                raise ConfigError(f"pipeline {graph.name}: node {n.name!r} reads undeclared topic {t!r}")
+            if t not in produced:
+                raise ConfigError(f"pipeline {graph.name}: nothing publishes {t!r}, which {n.name!r} reads")
+    return ordered
+
+
+@dataclass
+class Flight:
+    cfg: VitlConfig
+    vehicle: Quadrotor
+    trajectory: Trajectory
+    runtime: Any
+    nodes: list[Node]
+    mission: MissionNode
+    graph: Graph
+
+
+def ship_pose(cfg: VitlConfig) -> Pose:
+    """T_WS from the ship config."""
+    return Pose.from_xyz_rpy_deg(cfg.ship.position_in_world_m, [0.0, 0.0, cfg.ship.yaw_in_world_deg])
+
+
+def build_flight(cfg: VitlConfig) -> Flight:
+    """Every node of the flight, from its config group."""
+    vehicle: Quadrotor = build(cfg.vehicle)
+    runtime = build(cfg.runtime)
+    dt = runtime.dt_s
+    ship = ship_pose(cfg)
+    if cfg.mission.altitude_m <= vehicle.gear_height:
+        raise ConfigError(
+            f"mission.altitude_m: {cfg.mission.altitude_m} m is not above the resting height {vehicle.gear_height} m"
+        )
+    trajectory = plan(cfg.mission, vehicle.gear_height)
+    start = np.array([cfg.mission.start_xy_m[0], cfg.mission.start_xy_m[1], vehicle.gear_height])
+    hardware = build(
+        cfg.hardware,
+        vehicle=vehicle,
+        ship=ship,
+        dt_s=dt,
+        substeps=getattr(cfg.runtime, "plant_substeps", 1),
+        start_xyz=start,
+        yaw_rad=trajectory.yaw_rad,
+        seed=cfg.seed,
+    )
+    mission = MissionNode(cfg.mission, trajectory, dt)
+    built: dict[str, Node] = dict(hardware.nodes())
+    built["mission"] = mission
+    built["estimator"] = build(cfg.estimator, vehicle=vehicle, ship=ship, period_s=dt)
+    built["controller"] = build(cfg.controller, vehicle=vehicle)
+    graph = load_graph("vitl")
+    return Flight(cfg, vehicle, trajectory, runtime, check_graph(graph, built), mission, graph)
+
+
+class Collector:
+    """Keeps the messages of some topics in memory for the end-of-run evaluation."""
+
+    def __init__(self, topics: tuple[str, ...]):
+        self.rows: dict[str, list] = {t: [] for t in topics}
+
+    def __call__(self, topic: str, msg: Any, t_arrival: float) -> None:
+        rows = self.rows.get(topic)
+        if rows is not None:
+            rows.append(msg)
+
+    def columns(self, topic: str) -> dict[str, np.ndarray]:
+        rows = self.rows[topic]
+        if not rows:
+            return {}
+        out = {}
+        for name in messages.field_names(type(rows[0])):
+            vals = [getattr(m, name) for m in rows]
+            out[name] = np.asarray(vals, dtype=object) if isinstance(vals[0], str) else np.asarray(vals)
+        return out
+
+
+def stop_when(flight: Flight):
+    """Stop predicates, first one to fire names the reason."""
+    plant = flight.nodes[0]
+
+    def mission_complete(t: float) -> str | None:
+        return "mission_complete" if flight.mission.complete(t) else None
+
+    def diverged(t: float) -> str | None:
+        s = getattr(plant, "s", None)
+        if s is not None and (not np.all(np.isfinite(s[:18])) or np.abs(s[:3]).max() > 1e3):
+            return "diverged"
+        return None
+
+    checks = (mission_complete, diverged)
+
+    def stop(t: float) -> str | None:
+        for c in checks:
+            r = c(t)
+            if r:
+                return r
+        return None
+
+    return stop
+
+
+@dataclass
+class FlightResult:
+    metrics: dict
+    out_dir: Path
+    topic_counts: dict[str, int] = field(default_factory=dict)
+
+
+def run_flight(cfg: DictConfig, out_dir: Path, record: bool | None = None) -> FlightResult:
+    """Validate, build, fly and evaluate; writes config.yaml, flight.mcap, metrics.json into ``out_dir``."""
+    typed: VitlConfig = validate(cfg)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
+    flight = build_flight(typed)
+    collector = Collector(("truth", "estimate", "desired", "command"))
+    taps = [collector]
+    recorder = None
+    if typed.run.record if record is None else record:
+        recorder = McapRecorder(out_dir / "flight.mcap", flight.graph.topics)
+        taps.append(recorder)
+    wall0 = time.perf_counter()
+    try:
+        outcome = flight.runtime.run(flight.nodes, stop_when(flight), taps)
+    finally:
+        counts = recorder.close() if recorder is not None else {}
+    wall = time.perf_counter() - wall0
+    hist = align(
+        collector.columns("truth"),
+        collector.columns("estimate"),
+        collector.columns("desired"),
+        collector.columns("command"),
+        flight.runtime.dt_s,
+    )
+    metrics = evaluate(hist)
+    metrics.update(
+        {
+            "duration_s": outcome.t_end,
+            "wall_s": wall,
+            "real_time_factor": outcome.t_end / wall if wall > 0 else float("inf"),
+            "stop_reason": outcome.stop_reason,
+            "evaluated_s": float(hist.t[-1] - hist.t[0]),
+        }
+    )
+    (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    return FlightResult(metrics, out_dir, counts)

@@ -1,0 +1,1 @@
+"""Executors: the same nodes under simulated time (``sim``) or the wall clock."""
