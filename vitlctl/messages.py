@@ -46,6 +46,24 @@ class MocapPose:
 
 
 @dataclass(frozen=True, slots=True)
+class PoseMeasurement:
+    """A (delayed) pose fix of the camera in the ship frame (``/fix``), from a pose estimator.
+
+    ``cov`` is the 6x6 covariance of the error ``[dp (in S), dtheta (right
+    perturbation, in C)]`` with ``R_SC_true = R @ exp(dtheta)``.  The filter
+    maps it to the body with the body-from-camera extrinsic (one place: its
+    measurement model).
+    """
+
+    t: float  # capture time of the image the fix came from
+    p: np.ndarray  # p_SC [m]
+    R: np.ndarray  # R_SC
+    cov: np.ndarray  # 6x6
+    source: str  # "oracle", "tnnmo", ...
+    instance: int  # which estimator instance produced it
+
+
+@dataclass(frozen=True, slots=True)
 class Desired:
     """The mission's desired flat outputs at ``t`` (``/desired``)."""
 
@@ -94,7 +112,7 @@ class Event:
 
 
 MESSAGE_TYPES: dict[str, type] = {
-    cls.__name__: cls for cls in (State, ImuSample, MocapPose, Desired, Estimate, Command, Event)
+    cls.__name__: cls for cls in (State, ImuSample, MocapPose, PoseMeasurement, Desired, Estimate, Command, Event)
 }
 
 
