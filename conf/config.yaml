@@ -8,6 +8,8 @@ defaults:
   - estimator: mocap
   - runtime: sim
   - hardware: mock
+  - perception: oracle
+  - scheduling: grid
   - _self_
 
 seed: 0

@@ -14,10 +14,13 @@ topics:
   desired: Desired
   estimate: Estimate
   command: Command
+  fix: PoseMeasurement
+  events: Event
 nodes:
   - {name: plant, role: plant, built_from: hardware}
   - {name: imu, role: plant, built_from: hardware}
   - {name: vicon, role: plant, built_from: hardware}
+  - {name: perception, role: onboard, built_from: perception}
   - {name: mission, role: onboard, built_from: mission}
   - {name: estimator, role: onboard, built_from: estimator}
   - {name: controller, role: onboard, built_from: controller}

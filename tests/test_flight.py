@@ -34,7 +34,7 @@ def test_run_folder_holds_config_log_and_metrics(outback_truth):
             assert set(m[part][q]) == {"mse", "rmse", "mae"}
     assert m["duration_s"] > 90 and m["wall_s"] > 0
     topics = read_topics(out / "flight.mcap")
-    assert set(topics) == {"truth", "imu", "mocap", "desired", "estimate", "command"}
+    assert set(topics) == {"truth", "imu", "mocap", "desired", "estimate", "command", "fix", "events"}
     n = len(topics["truth"]["t"])
     assert n == int(round(m["duration_s"] / 0.005)) + 1
     assert outback_truth.topic_counts["truth"] == n

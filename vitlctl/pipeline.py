@@ -27,6 +27,7 @@ from vitlctl.frames import Pose
 from vitlctl.nodes.base import Node
 from vitlctl.nodes.mission import MissionNode, plan
 from vitlctl.records import McapRecorder
+from vitlctl.seeding import component_rng
 from vitlctl.vehicle import Quadrotor
 
 PIPELINES_DIR = Path(__file__).resolve().parents[1] / "pipelines"
@@ -121,6 +122,9 @@ def build_flight(cfg: VitlConfig) -> Flight:
     mission = MissionNode(cfg.mission, trajectory, dt)
     built: dict[str, Node] = dict(hardware.nodes())
     built["mission"] = mission
+    built["perception"] = build(
+        cfg.perception, scheduling=cfg.scheduling, vehicle=vehicle, rng=component_rng(cfg.seed, "perception"), period_s=dt
+    )
     built["estimator"] = build(cfg.estimator, vehicle=vehicle, ship=ship, period_s=dt)
     built["controller"] = build(cfg.controller, vehicle=vehicle)
     graph = load_graph("vitl")

@@ -15,7 +15,6 @@ as in the paper): 200 Hz, about 5 ms latency, sub-millimetre position noise.
 
 from __future__ import annotations
 
-import zlib
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -26,6 +25,7 @@ from vitlctl.core import dynamics, sensors, so3
 from vitlctl.frames import Pose
 from vitlctl.messages import ImuSample, MocapPose, State
 from vitlctl.nodes.base import Bus, Node
+from vitlctl.seeding import component_rng
 from vitlctl.vehicle import Quadrotor
 
 
@@ -74,11 +74,6 @@ class MockHardwareConfig:
 def register(cs: ConfigStore) -> None:
     """Entry point: adds the ``hardware=mock`` option."""
     cs.store(group="hardware", name="mock", node=MockHardwareConfig)
-
-
-def component_rng(seed: int, name: str) -> np.random.Generator:
-    """An independent, reproducible stream per component."""
-    return np.random.default_rng([seed, zlib.crc32(name.encode())])
 
 
 def _period(rate_hz: float, dt_s: float, what: str) -> float:

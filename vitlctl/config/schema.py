@@ -38,6 +38,8 @@ class VehicleConfig:
     drag_coeff_ns_per_m: float = fld(0.0, "linear translational drag coefficient", unit="N s/m", ge=0)
     gear_height_m: float = fld(0.1, "CoM height above the deck when resting on the gear", unit="m", ge=0)
     marker_offset_m: list[float] = fld([0.0, 0.0, 0.08], "Vicon marker-frame origin in the body frame", unit="m", length=3)
+    camera_position_m: list[float] = fld([0.12, 0.0, 0.0], "camera centre in the body frame (p_BC)", unit="m", length=3)
+    camera_pitch_down_deg: float = fld(10.0, "forward camera tilted down by this much (R_BC)", unit="deg", ge=-90, le=90)
 
     def check(self) -> list[str]:
         errs = []
@@ -118,6 +120,41 @@ class MocapEstimatorConfig:
     velocity_window: int = fld(10, "Vicon samples in the least-squares velocity fit", ge=2)
 
 
+# --------------------------------------------------------------------------- perception and scheduling
+
+
+@dataclass
+class GridSchedulingConfig:
+    """N estimator instances on staggered frames of a fixed time grid (explicit wait)."""
+
+    rate_hz: float = fld(5.0, "commanded fix rate over all instances (set below sustained throughput)", unit="Hz", gt=0)
+    instances: int = fld(2, "parallel estimator instances; instance k takes frames k, k+N, ...", ge=1)
+    start_s: float = fld(0.0, "time of the grid's first frame", unit="s", ge=0)
+
+
+@dataclass
+class OraclePerceptionConfig:
+    """True camera pose + estimator-like noise, delivered late (fast sweeps, no images).
+
+    Defaults: the paper's worst case, 0.55 s from capture to fix at 5 Hz from 2
+    instances (0.17 s render and WiFi + 0.38 s busy in inference, so each
+    instance waits 0.02 s of its 0.4 s slot: the explicit wait that keeps
+    jitter from dropping frames), and TNN-MO-like errors (about 1 % of range
+    in depth, a few tenths of a percent across, 1.5 deg per axis in attitude).
+    """
+
+    _target_: str = "vitlctl.nodes.perception.OraclePerception"
+    link_s: float = fld(0.17, "capture to instance: render + WiFi latency (mean)", unit="s", ge=0)
+    link_jitter_s: float = fld(0.01, "std of the link latency", unit="s", ge=0)
+    inference_s: float = fld(0.38, "time an instance is busy with one frame (mean)", unit="s", ge=0)
+    inference_jitter_s: float = fld(0.0, "std of the inference time", unit="s", ge=0)
+    depth_error_pct: float = fld(1.0, "position error along the optical axis, % of range to the ship (1 sigma)", unit="%", ge=0)
+    lateral_error_pct: float = fld(0.3, "position error across the optical axis, % of range (1 sigma)", unit="%", ge=0)
+    attitude_sigma_deg: float = fld(1.5, "attitude error per axis (1 sigma)", unit="deg", ge=0)
+    reported_cov_scale: float = fld(1.0, "scale of the covariance the fixes report (1 = honest)", gt=0)
+    ship_reference_m: list[float] = fld([8.0, 0.0, 2.5], "ship point that range is measured to, in S", unit="m", length=3)
+
+
 # --------------------------------------------------------------------------- runtime
 
 
@@ -159,6 +196,8 @@ class VitlConfig:
     estimator: Any = MISSING
     runtime: Any = MISSING
     hardware: Any = MISSING
+    perception: Any = MISSING
+    scheduling: Any = MISSING
     mission: MissionConfig = field(default_factory=MissionConfig)
     ship: ShipConfig = field(default_factory=ShipConfig)
     run: RunConfig = field(default_factory=RunConfig)
@@ -171,6 +210,8 @@ GROUP_SCHEMAS: dict[str, dict[str, type]] = {
     "controller": {"geometric": GeometricControllerConfig},
     "estimator": {"truth": TruthEstimatorConfig, "mocap": MocapEstimatorConfig},
     "runtime": {"sim": SimRuntimeConfig},
+    "perception": {"oracle": OraclePerceptionConfig},
+    "scheduling": {"grid": GridSchedulingConfig},
 }
 
 
@@ -191,6 +232,8 @@ __all__ = [
     "TruthEstimatorConfig",
     "MocapEstimatorConfig",
     "SimRuntimeConfig",
+    "GridSchedulingConfig",
+    "OraclePerceptionConfig",
     "ShipConfig",
     "RunConfig",
     "VitlConfig",

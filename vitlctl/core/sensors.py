@@ -106,3 +106,24 @@ def ls_slope(ts, xs, n):
     if den <= 0.0:
         return np.zeros(3)
     return num / den
+
+
+def oracle_fix_noise(p_sc, r_sc, reference_s, depth_frac: float, lateral_frac: float, sigma_rot_rad: float,
+                     rng: np.random.Generator):
+    """A camera pose fix with the error statistics of a monocular pose estimator.
+
+    Position error is drawn in the camera frame: ``depth_frac * range`` along the
+    optical axis, ``lateral_frac * range`` across it, where range is the distance
+    from the camera to ``reference_s`` (a point of the ship); attitude error is a
+    right perturbation with ``sigma_rot_rad`` per axis.  Returns ``(p, R, cov)``
+    with ``cov`` the 6x6 covariance of ``[dp in S, dtheta in C]`` those draws have.
+    """
+    rng_m = float(np.linalg.norm(np.asarray(reference_s) - p_sc))
+    sig_c = np.array([lateral_frac, lateral_frac, depth_frac]) * rng_m
+    n = rng.standard_normal(6)
+    p = p_sc + r_sc @ (sig_c * n[:3])
+    r = r_sc @ so3.exp(sigma_rot_rad * n[3:])
+    cov = np.zeros((6, 6))
+    cov[:3, :3] = r_sc @ np.diag(sig_c**2) @ r_sc.T
+    cov[3:, 3:] = np.eye(3) * sigma_rot_rad**2
+    return p, r, cov

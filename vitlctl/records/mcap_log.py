@@ -1,39 +1,32 @@
-"""MCAP logging of the message vocabulary (JSON encoding, JSON schemas).
+"""MCAP logging of the message vocabulary, and reading it back as arrays.
 
-Each message is written when it is delivered: ``publish_time`` is its capture
-stamp ``msg.t`` and ``log_time`` its arrival on the bus, so delays are in the
-log.  Chunks are small (64 KiB) so that a run killed mid-flight loses at most
-the last chunk.
-
-``McapRecorder`` is the bus tap.  It encodes each message (orjson) in the
-flight's process and hands batches to a writer process that owns the file
-(``McapWriter``), so MCAP's record building and compression run on another
-core instead of slowing the 200 Hz loop.  If the flight process dies, the
-writer sees the pipe close and finishes the file with what it received.
+Writing goes through Foxglove's SDK (``foxglove-sdk``: a Rust MCAP writer, about
+1 us per message, and Foxglove's own schemas where a standard one exists).
+Each of our messages is one JSON message with a JSON schema on its topic;
+``log_time`` is its arrival on the bus, and its capture stamp is the ``t``
+field inside, so delays are in the log.  Chunks are small (64 KiB) so a run
+killed mid-flight loses at most its last chunk; ``read_topics(...,
+recover=True)`` reads such a file up to the last complete record.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import multiprocessing as mp
-import struct
 from pathlib import Path
 from typing import Any
 
+import foxglove
 import numpy as np
 import orjson
+from foxglove.mcap import MCAPCompression, MCAPWriteOptions
+from mcap.exceptions import McapError
 from mcap.reader import make_reader
-from mcap.writer import CompressionType, Writer
+from mcap.records import Channel, Message, Schema
+from mcap.stream_reader import StreamReader
 
 CHUNK_BYTES = 64 * 1024
-BATCH = 512
 _NS = 1_000_000_000
 _JSON_OPTS = orjson.OPT_SERIALIZE_NUMPY
-# A batch is a byte string of frames: header (channel id, log ns, publish ns,
-# payload length) + payload.  Channel id 0xFFFF announces a channel instead:
-# its payload is JSON [channel id, topic, type name, schema].
-_HEADER = struct.Struct("<HqqI")
-_ANNOUNCE = 0xFFFF
 
 
 class RecordingError(RuntimeError):
@@ -58,142 +51,101 @@ def json_schema(cls: type) -> dict:
     return {"title": f"vitlctl.{cls.__name__}", "type": "object", "properties": props, "required": list(props)}
 
 
-class McapWriter:
-    """Synchronous MCAP writer: one channel per topic, one schema per message type."""
-
-    def __init__(self, path: str | Path):
-        self.path = Path(path)
-        self._fh = open(self.path, "wb")
-        self._writer = Writer(self._fh, chunk_size=CHUNK_BYTES, compression=CompressionType.ZSTD)
-        self._writer.start(profile="", library="vitlctl")
-        self._schemas: dict[str, int] = {}
-        self._channels: dict[str, int] = {}
-        self.counts: dict[str, int] = {}
-
-    def add_channel(self, topic: str, type_name: str, schema: bytes) -> None:
-        if type_name not in self._schemas:
-            self._schemas[type_name] = self._writer.register_schema(
-                name=f"vitlctl.{type_name}", encoding="jsonschema", data=schema
-            )
-        self._channels[topic] = self._writer.register_channel(
-            topic=f"/{topic}", message_encoding="json", schema_id=self._schemas[type_name]
-        )
-        self.counts[topic] = 0
-
-    def write(self, topic: str, log_ns: int, pub_ns: int, data: bytes) -> None:
-        self._writer.add_message(self._channels[topic], log_time=log_ns, data=data, publish_time=pub_ns)
-        self.counts[topic] += 1
-
-    def close(self) -> None:
-        self._writer.finish()
-        self._fh.close()
-
-
-def _writer_main(path: str, conn) -> None:
-    """The writer process: apply batches until told to stop or the pipe closes."""
-    writer = McapWriter(path)
-    topics: dict[int, str] = {}
-    unpack = _HEADER.unpack_from
-    hsize = _HEADER.size
-    try:
-        while True:
-            try:
-                buf = conn.recv_bytes()
-            except EOFError:
-                break
-            if not buf:
-                break
-            off = 0
-            end = len(buf)
-            while off < end:
-                cid, log_ns, pub_ns, n = unpack(buf, off)
-                off += hsize
-                payload = buf[off : off + n]
-                off += n
-                if cid == _ANNOUNCE:
-                    num, topic, type_name, schema = orjson.loads(payload)
-                    topics[num] = topic
-                    writer.add_channel(topic, type_name, schema.encode())
-                else:
-                    writer.write(topics[cid], log_ns, pub_ns, payload)
-    finally:
-        writer.close()
-        try:
-            conn.send(writer.counts)
-        except (BrokenPipeError, OSError):
-            pass
-
-
 class McapRecorder:
-    """Bus tap that records every delivered message into ``path`` (see module doc)."""
+    """Bus tap that records every delivered message into ``path``.
+
+    Compression runs on the writing thread (``compression_threads=0``) so the
+    flight stays on one core.
+    """
 
     def __init__(self, path: str | Path, topic_types: dict[str, str] | None = None):
         self.path = Path(path)
-        ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
-        self._conn, child = ctx.Pipe()
-        self._proc = ctx.Process(target=_writer_main, args=(str(self.path), child), daemon=True, name="mcap-writer")
-        self._proc.start()
-        child.close()
-        self._frames: list[bytes] = []
-        self._ids: dict[str, int] = {}
+        self._ctx = foxglove.Context()
+        opts = MCAPWriteOptions(
+            compression=MCAPCompression.Zstd, chunk_size=CHUNK_BYTES, compression_threads=0, compression_level=1, profile=""
+        )
+        try:
+            self._writer = foxglove.open_mcap(str(self.path), allow_overwrite=True, context=self._ctx, writer_options=opts)
+        except Exception as exc:  # noqa: BLE001 - the SDK raises its own types; one line for the user
+            raise RecordingError(f"{self.path}: cannot open for writing ({exc})") from None
+        self._channels: dict[str, foxglove.Channel] = {}
         self.counts: dict[str, int] = {}
         self._closed = False
 
-    def __call__(self, topic: str, msg: Any, t_arrival: float) -> None:
-        cid = self._ids.get(topic)
-        if cid is None:
-            cid = self._ids[topic] = len(self._ids)
-            cls = type(msg)
-            info = orjson.dumps([cid, topic, cls.__name__, orjson.dumps(json_schema(cls)).decode()])
-            self._frames += (_HEADER.pack(_ANNOUNCE, 0, 0, len(info)), info)
-        data = orjson.dumps(msg, option=_JSON_OPTS)
-        frames = self._frames
-        frames.append(_HEADER.pack(cid, int(t_arrival * _NS), int(msg.t * _NS), len(data)))
-        frames.append(data)
-        if len(frames) >= 2 * BATCH:
-            self._send()
+    def _channel(self, topic: str, msg: Any) -> foxglove.Channel:
+        cls = type(msg)
+        schema = foxglove.Schema(
+            name=f"vitlctl.{cls.__name__}", encoding="jsonschema", data=orjson.dumps(json_schema(cls))
+        )
+        ch = foxglove.Channel(f"/{topic}", schema=schema, message_encoding="json", context=self._ctx)
+        self._channels[topic] = ch
+        self.counts[topic] = 0
+        return ch
 
-    def _send(self) -> None:
-        try:
-            self._conn.send_bytes(b"".join(self._frames))
-        except (BrokenPipeError, OSError) as exc:
-            raise RecordingError(f"{self.path}: the MCAP writer process died ({exc})") from None
-        self._frames = []
+    def __call__(self, topic: str, msg: Any, t_arrival: float) -> None:
+        ch = self._channels.get(topic)
+        if ch is None:
+            ch = self._channel(topic, msg)
+        ch.log(orjson.dumps(msg, option=_JSON_OPTS), log_time=int(t_arrival * _NS))
+        self.counts[topic] += 1
 
     def close(self) -> dict[str, int]:
-        """Flush, finish the file and return the message count per topic."""
-        if self._closed:
-            return self.counts
-        self._closed = True
-        if self._frames:
-            self._send()
-        self._conn.send_bytes(b"")
-        try:
-            self.counts = self._conn.recv()
-        except EOFError:
-            raise RecordingError(f"{self.path}: the MCAP writer process exited before finishing the file") from None
-        self._proc.join(timeout=30)
-        self._conn.close()
+        """Finish the file (summary, indexes); returns the message count per topic."""
+        if not self._closed:
+            self._closed = True
+            for ch in self._channels.values():
+                ch.close()
+            self._writer.close()
         return self.counts
 
 
-def read_topics(path: str | Path, topics: list[str] | None = None) -> dict[str, dict[str, np.ndarray]]:
-    """Arrays per topic: ``{topic: {field: array stacked over messages, "t_arrival": ...}}``."""
-    rows: dict[str, list[dict]] = {}
-    arrivals: dict[str, list[float]] = {}
-    wanted = None if topics is None else [f"/{t}" for t in topics]
+def _iter_messages(path: Path, topics: set[str] | None, recover: bool):
+    """(channel topic, log_time ns, payload) for every message, in file order."""
     with open(path, "rb") as fh:
-        reader = make_reader(fh)
-        for _schema, channel, message in reader.iter_messages(topics=wanted, log_time_order=False):
-            name = channel.topic.lstrip("/")
-            rows.setdefault(name, []).append(orjson.loads(message.data))
-            arrivals.setdefault(name, []).append(message.log_time / _NS)
+        if not recover:
+            for _s, channel, message in make_reader(fh).iter_messages(log_time_order=False):
+                if topics is None or channel.topic in topics:
+                    yield channel.topic, message.log_time, message.data
+            return
+        # Record by record: a file cut off mid-chunk (killed writer) still yields
+        # every message of its complete chunks.
+        channels: dict[int, str] = {}
+        try:
+            for record in StreamReader(fh, skip_magic=False, emit_chunks=False).records:
+                if isinstance(record, Channel):
+                    channels[record.id] = record.topic
+                elif isinstance(record, Message):
+                    topic = channels.get(record.channel_id)
+                    if topic is not None and (topics is None or topic in topics):
+                        yield topic, record.log_time, record.data
+                elif isinstance(record, Schema):
+                    continue
+        except (McapError, EOFError, ValueError, OSError):
+            return
+
+
+def read_topics(path: str | Path, topics: list[str] | None = None, recover: bool = False) -> dict[str, dict[str, np.ndarray]]:
+    """Arrays per topic: ``{topic: {field: array stacked over messages, "t_arrival": ...}}``.
+
+    ``recover=True`` reads a file that was never finished (the flight was
+    killed) up to its last complete record.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such MCAP file")
+    wanted = None if topics is None else {f"/{t}" for t in topics}
+    rows: dict[str, list[dict]] = {}
+    arrivals: dict[str, list[int]] = {}
+    for topic, log_ns, data in _iter_messages(path, wanted, recover):
+        name = topic.lstrip("/")
+        rows.setdefault(name, []).append(orjson.loads(data))
+        arrivals.setdefault(name, []).append(log_ns)
     out = {}
     for name, items in rows.items():
         cols = {}
         for key in items[0]:
             vals = [it[key] for it in items]
             cols[key] = np.asarray(vals, dtype=object) if isinstance(vals[0], str) else np.asarray(vals)
-        cols["t_arrival"] = np.asarray(arrivals[name])
+        cols["t_arrival"] = np.asarray(arrivals[name]) / _NS
         out[name] = cols
     return out

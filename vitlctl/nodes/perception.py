@@ -1,0 +1,64 @@
+"""Perception nodes: produce delayed camera pose fixes on the scheduling grid."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from vitlctl.config.schema import GridSchedulingConfig, OraclePerceptionConfig
+from vitlctl.core import sensors
+from vitlctl.core.scheduling import GridScheduler
+from vitlctl.messages import Event, PoseMeasurement, State
+from vitlctl.nodes.base import Bus, Node
+from vitlctl.vehicle import Quadrotor
+
+
+class OraclePerception(Node):
+    """The true camera pose at capture plus estimator-like noise, delivered late.
+
+    Timing per frame: the frame is captured on the grid, reaches its instance
+    after ``link_s`` (render + transport, with jitter), occupies the instance for
+    ``inference_s`` (with jitter) and the fix is then delivered to the filter.
+    A frame whose instance is still busy is dropped and counted.
+    """
+
+    name = "perception"
+    subscribes = ("truth",)
+    publishes = ("fix", "events")
+
+    def __init__(self, cfg: OraclePerceptionConfig, *, scheduling: GridSchedulingConfig, vehicle: Quadrotor,
+                 rng: np.random.Generator, period_s: float):
+        self.cfg = cfg
+        self.period_s = period_s
+        self.sched = GridScheduler(scheduling.rate_hz, scheduling.instances, t0=scheduling.start_s)
+        self.r_bc = vehicle.camera_rotation
+        self.p_bc = vehicle.camera_position
+        self.reference = np.asarray(cfg.ship_reference_m, dtype=float)
+        self.sig_rot = np.deg2rad(cfg.attitude_sigma_deg)
+        self.rng = rng
+        self.truth: State | None = None
+        self.delays: list[float] = []
+
+    def on_message(self, topic: str, msg: State, t: float) -> None:
+        self.truth = msg
+
+    def tick(self, t: float, bus: Bus) -> None:
+        s = self.truth
+        if s is None:
+            return
+        cfg = self.cfg
+        for j, k, _t_grid in self.sched.due(t):
+            link = max(0.0, cfg.link_s + cfg.link_jitter_s * self.rng.standard_normal())
+            service = max(0.0, cfg.inference_s + cfg.inference_jitter_s * self.rng.standard_normal())
+            done = self.sched.offer(k, t + link, service)
+            if done is None:
+                bus.publish("events", Event(t, "frame_dropped", f"frame {j}: instance {k} busy"))
+                continue
+            p_sc = s.x + s.R @ self.p_bc
+            r_sc = s.R @ self.r_bc
+            p, r, cov = sensors.oracle_fix_noise(
+                p_sc, r_sc, self.reference, cfg.depth_error_pct / 100.0, cfg.lateral_error_pct / 100.0,
+                self.sig_rot, self.rng,
+            )
+            delay = done - t
+            self.delays.append(delay)
+            bus.publish("fix", PoseMeasurement(t, p, r, cov * cfg.reported_cov_scale, "oracle", k), delay_s=delay)
