@@ -22,3 +22,6 @@ hydra:
     subdir: ${hydra.job.num}
   job:
     chdir: false
+  callbacks:
+    sweep_summary:
+      _target_: vitlctl.sweep.SweepSummary

@@ -13,7 +13,7 @@ from vitlctl.pipeline import build_flight
 def group_options():
     ensure_registered()
     opts = []
-    for group_dir in sorted(p for p in CONF_DIR.iterdir() if p.is_dir()):
+    for group_dir in sorted(p for p in CONF_DIR.iterdir() if p.is_dir() and p.name != "hydra"):
         for f in sorted(group_dir.glob("*.yaml")):
             opts.append((group_dir.name, f.stem))
     repo = ConfigStore.instance().repo

@@ -1,0 +1,132 @@
+"""Records: MCAP round trip, recovery after SIGKILL, reports and sweep summaries."""
+
+import csv
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from vitlctl import messages
+from vitlctl.config import compose
+from vitlctl.pipeline import run_flight
+from vitlctl.records import McapRecorder, read_topics
+from vitlctl.report import make_report
+
+
+def sample_messages():
+    rng = np.random.default_rng(3)
+    r = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    return {
+        "truth": messages.State(0.5, rng.normal(size=3), rng.normal(size=3), r, rng.normal(size=3), rng.normal(size=4),
+                                rng.normal(size=3), True),
+        "imu": messages.ImuSample(0.5, rng.normal(size=3), rng.normal(size=3)),
+        "mocap": messages.MocapPose(0.495, rng.normal(size=3), r),
+        "fix": messages.PoseMeasurement(0.1, rng.normal(size=3), r, np.eye(6) * 0.01, "oracle", 1),
+        "desired": messages.Desired(0.5, *(rng.normal(size=3) for _ in range(6)), "leg1"),
+        "estimate": messages.Estimate(0.5, *(rng.normal(size=3) for _ in range(2)), r, rng.normal(size=3),
+                                      rng.normal(size=3), rng.normal(size=12)),
+        "command": messages.Command(0.5, 19.1, rng.normal(size=3), rng.normal(size=4), r, True),
+        "events": messages.Event(0.5, "frame_dropped", "frame 3: instance 1 busy"),
+    }
+
+
+def test_every_message_type_round_trips(tmp_path):
+    msgs = sample_messages()
+    assert {type(m).__name__ for m in msgs.values()} == set(messages.MESSAGE_TYPES)
+    rec = McapRecorder(tmp_path / "rt.mcap")
+    for topic, m in msgs.items():
+        rec(topic, m, 0.6)
+    assert rec.close() == {t: 1 for t in msgs}
+    back = read_topics(tmp_path / "rt.mcap")
+    for topic, m in msgs.items():
+        cols = back[topic]
+        assert np.isclose(cols["t_arrival"][0], 0.6)
+        row = {k: v[0] for k, v in cols.items() if k != "t_arrival"}
+        again = messages.from_dict(type(m), row)
+        for name in messages.field_names(type(m)):
+            a, b = getattr(m, name), getattr(again, name)
+            if isinstance(a, np.ndarray):
+                assert np.array_equal(a, b), (topic, name)  # JSON floats round-trip exactly
+            else:
+                assert a == b, (topic, name)
+
+
+def test_missing_file_is_one_line(tmp_path):
+    with pytest.raises(FileNotFoundError, match="no such MCAP file"):
+        read_topics(tmp_path / "nope.mcap")
+
+
+def test_sigkill_mid_flight_keeps_the_log_up_to_the_last_chunk(tmp_path):
+    run = tmp_path / "killed"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "vitlctl.cli", "fly", "+mission=outback", f"hydra.run.dir={run}"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )
+    mcap = run / "flight.mcap"
+    deadline = time.time() + 120
+    while time.time() < deadline and (not mcap.exists() or mcap.stat().st_size < 1_500_000):
+        time.sleep(0.05)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert mcap.stat().st_size >= 1_500_000
+    with pytest.raises(Exception):
+        read_topics(mcap)  # no summary: a plain read fails...
+    topics = read_topics(mcap, recover=True)  # ...a recovering read gets every complete chunk
+    t = topics["truth"]["t"]
+    assert len(t) > 1000 and np.all(np.diff(t) > 0)
+    assert np.allclose(np.diff(t), 0.005)
+    for name in ("imu", "estimate", "command", "desired"):
+        assert abs(len(topics[name]["t"]) - len(t)) <= 64  # all topics up to the same point
+    result = make_report(run)
+    assert result["recovered"] is True
+    assert result["metrics"]["control"]["position"]["mae"] < 0.05
+
+
+@pytest.fixture(scope="module")
+def short_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("short")
+    return run_flight(compose(["+mission=outback", "mission.leg_length_m=2.0"]), out)
+
+
+def test_report_recomputes_the_table_and_writes_the_figures(short_run):
+    result = make_report(short_run.out_dir)
+    for part in ("estimation", "control"):
+        for q in ("position", "velocity", "attitude_deg"):
+            assert np.isclose(result["metrics"][part][q]["mae"], short_run.metrics[part][q]["mae"], rtol=1e-9)
+    names = {Path(p).name for p in result["figures"]}
+    assert {"position.png", "velocity.png", "attitude.png", "trajectory_3d.png", "trajectory_views.png",
+            "vision_timing.png"} <= names
+    for p in result["figures"]:
+        assert Path(p).stat().st_size > 20_000  # real plots, not empty canvases
+    assert 4.5 < result["timing"]["vision_rate_hz"] < 5.1
+    assert abs(result["timing"]["delay_mean_s"] - 0.55) < 0.01
+
+
+def test_cli_report_compares_runs(cli, short_run, tmp_path):
+    r = cli("report", str(short_run.out_dir), str(short_run.out_dir), cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert "comparison (MAE)" in r.stdout
+    r = cli("report", str(tmp_path / "missing"), cwd=tmp_path)
+    assert r.returncode == 2 and "not a run folder" in r.stderr
+
+
+def test_2x2_sweep_summary_has_four_rows(cli, tmp_path):
+    sweep = tmp_path / "sweep"
+    r = cli("fly", "-m", "+mission=hover", "mission.hover_s=0.5", "estimator=truth,mocap", "seed=0,1",
+            "run.print_table=false", "hydra/launcher=cluster_local", f"hydra.sweep.dir={sweep}", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr[-2000:]
+    rows = list(csv.DictReader(open(sweep / "summary.csv")))
+    assert len(rows) == 4
+    combos = {(row["estimator"], row["seed"]) for row in rows}
+    assert combos == {("truth", "0"), ("truth", "1"), ("mocap", "0"), ("mocap", "1")}
+    for row in rows:
+        assert row["status"] == "mission_complete"
+        assert float(row["ctl_pos_mae_m"]) < 0.01
+    truth = [float(r_["est_pos_mae_m"]) for r_ in rows if r_["estimator"] == "truth"]
+    assert truth == [0.0, 0.0]
+    assert "sweep summary" in r.stdout
