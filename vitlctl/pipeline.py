@@ -160,9 +160,15 @@ def stop_when(flight: Flight):
     def mission_complete(t: float) -> str | None:
         return "mission_complete" if flight.mission.complete(t) else None
 
+    every = max(1, int(round(0.1 / flight.runtime.dt_s)))
+    count = [0]
+
     def diverged(t: float) -> str | None:
+        count[0] += 1
+        if count[0] % every:  # a 10 Hz check is plenty to stop a run that blew up
+            return None
         s = getattr(plant, "s", None)
-        if s is not None and (not np.all(np.isfinite(s[:18])) or np.abs(s[:3]).max() > 1e3):
+        if s is not None and not (np.abs(s[:18]).max() < 1e3):  # also catches NaN
             return "diverged"
         return None
 
@@ -196,7 +202,7 @@ def run_flight(cfg: DictConfig, out_dir: Path, record: bool | None = None) -> Fl
     taps = [collector]
     recorder = None
     if typed.run.record if record is None else record:
-        recorder = McapRecorder(out_dir / "flight.mcap", flight.graph.topics)
+        recorder = McapRecorder(out_dir / "flight.mcap", flight.graph.topics, viz_rate_hz=typed.run.viz_rate_hz)
         taps.append(recorder)
     wall0 = time.perf_counter()
     try:

@@ -185,6 +185,7 @@ class RunConfig:
 
     record: bool = fld(True, "write the MCAP log of every topic")
     print_table: bool = fld(True, "print the evaluation table at the end")
+    viz_rate_hz: float = fld(50.0, "rate of the Foxglove pose/transform views of truth and estimate (0: off)", unit="Hz", ge=0)
 
 
 @dataclass

@@ -6,7 +6,7 @@ import numpy as np
 
 from vitlctl.config.schema import MissionConfig
 from vitlctl.core.trajectory import Leg, Trajectory, plan_mission
-from vitlctl.messages import Desired
+from vitlctl.messages import Desired, Event
 from vitlctl.nodes.base import Bus, Node
 
 
@@ -30,7 +30,7 @@ class MissionNode(Node):
     """Samples the trajectory on its tick grid once, then publishes one sample per tick."""
 
     name = "mission"
-    publishes = ("desired",)
+    publishes = ("desired", "events")
 
     def __init__(self, cfg: MissionConfig, trajectory: Trajectory, period_s: float):
         self.cfg = cfg
@@ -49,7 +49,10 @@ class MissionNode(Node):
         if abs(g.t[k] - t) > 1e-9:
             g = self.trajectory.sample([t])
             k = 0
-        self.phase = self._names[int(g.phase_index[k])]
+        phase = self._names[int(g.phase_index[k])]
+        if phase != self.phase:
+            bus.publish("events", Event(t, "phase", f"{self.phase} -> {phase}"))
+            self.phase = phase
         bus.publish(
             "desired",
             Desired(t, g.pos[k], g.vel[k], g.acc[k], g.jerk[k], g.snap[k], self._b1, self.phase),

@@ -18,11 +18,15 @@ from typing import Any
 import foxglove
 import numpy as np
 import orjson
+from foxglove.channels import FrameTransformsChannel, PoseInFrameChannel
 from foxglove.mcap import MCAPCompression, MCAPWriteOptions
+from foxglove.messages import FrameTransform, FrameTransforms, Pose, PoseInFrame, Quaternion, Timestamp, Vector3
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.records import Channel, Message, Schema
 from mcap.stream_reader import StreamReader
+
+from vitlctl.core import so3
 
 CHUNK_BYTES = 64 * 1024
 _NS = 1_000_000_000
@@ -51,15 +55,29 @@ def json_schema(cls: type) -> dict:
     return {"title": f"vitlctl.{cls.__name__}", "type": "object", "properties": props, "required": list(props)}
 
 
+# Topics that also get Foxglove-standard views (poses and transforms) for 3D panels.
+_VIZ_FRAMES = {"truth": "body_truth", "estimate": "body_estimate"}
+
+
+def _fox_time(t: float) -> Timestamp:
+    sec = int(np.floor(t))
+    return Timestamp(sec=sec, nsec=int(round((t - sec) * 1e9)) % 1_000_000_000)
+
+
 class McapRecorder:
     """Bus tap that records every delivered message into ``path``.
 
-    Compression runs on the writing thread (``compression_threads=0``) so the
-    flight stays on one core.
+    Besides our JSON topics, ``truth`` and ``estimate`` are also written as
+    Foxglove ``PoseInFrame`` (``/viz/<topic>_pose``) and ``FrameTransforms``
+    (``/tf``: ship -> body_truth / body_estimate) at ``viz_rate_hz``, so
+    Foxglove's 3D panel shows the flight with no extension.  Compression runs
+    on the writing thread (``compression_threads=0``): the flight stays on one core.
     """
 
-    def __init__(self, path: str | Path, topic_types: dict[str, str] | None = None):
+    def __init__(self, path: str | Path, topic_types: dict[str, str] | None = None, viz_rate_hz: float = 50.0):
         self.path = Path(path)
+        self._viz_period = 1.0 / viz_rate_hz if viz_rate_hz > 0 else None
+        self._viz_next: dict[str, float] = {}
         self._ctx = foxglove.Context()
         opts = MCAPWriteOptions(
             compression=MCAPCompression.Zstd, chunk_size=CHUNK_BYTES, compression_threads=0, compression_level=1, profile=""
@@ -69,8 +87,29 @@ class McapRecorder:
         except Exception as exc:  # noqa: BLE001 - the SDK raises its own types; one line for the user
             raise RecordingError(f"{self.path}: cannot open for writing ({exc})") from None
         self._channels: dict[str, foxglove.Channel] = {}
+        self._log: dict[str, Any] = {}
         self.counts: dict[str, int] = {}
         self._closed = False
+        self._pose_ch: dict[str, PoseInFrameChannel] = {}
+        self._tf_ch = FrameTransformsChannel("/tf", context=self._ctx) if self._viz_period else None
+
+    def _viz(self, topic: str, msg: Any, t_arrival: float) -> None:
+        nxt = self._viz_next.get(topic, -1.0)
+        if msg.t + 1e-9 < nxt:
+            return
+        self._viz_next[topic] = msg.t + self._viz_period
+        q = so3.to_quat(np.ascontiguousarray(msg.R))  # w, x, y, z
+        stamp = _fox_time(msg.t)
+        pos = Vector3(x=float(msg.x[0]), y=float(msg.x[1]), z=float(msg.x[2]))
+        rot = Quaternion(x=float(q[1]), y=float(q[2]), z=float(q[3]), w=float(q[0]))
+        ch = self._pose_ch.get(topic)
+        if ch is None:
+            ch = self._pose_ch[topic] = PoseInFrameChannel(f"/viz/{topic}_pose", context=self._ctx)
+        log_ns = int(t_arrival * _NS)
+        ch.log(PoseInFrame(timestamp=stamp, frame_id="ship", pose=Pose(position=pos, orientation=rot)), log_time=log_ns)
+        tf = FrameTransform(timestamp=stamp, parent_frame_id="ship", child_frame_id=_VIZ_FRAMES[topic],
+                            translation=pos, rotation=rot)
+        self._tf_ch.log(FrameTransforms(transforms=[tf]), log_time=log_ns)
 
     def _channel(self, topic: str, msg: Any) -> foxglove.Channel:
         cls = type(msg)
@@ -79,21 +118,25 @@ class McapRecorder:
         )
         ch = foxglove.Channel(f"/{topic}", schema=schema, message_encoding="json", context=self._ctx)
         self._channels[topic] = ch
+        self._log[topic] = ch.base.log  # the SDK's native log(bytes, log_time): skips a Python wrapper per message
         self.counts[topic] = 0
         return ch
 
     def __call__(self, topic: str, msg: Any, t_arrival: float) -> None:
-        ch = self._channels.get(topic)
-        if ch is None:
-            ch = self._channel(topic, msg)
-        ch.log(orjson.dumps(msg, option=_JSON_OPTS), log_time=int(t_arrival * _NS))
+        log = self._log.get(topic)
+        if log is None:
+            self._channel(topic, msg)
+            log = self._log[topic]
+        log(orjson.dumps(msg, option=_JSON_OPTS), int(t_arrival * _NS))
         self.counts[topic] += 1
+        if self._viz_period is not None and topic in _VIZ_FRAMES:
+            self._viz(topic, msg, t_arrival)
 
     def close(self) -> dict[str, int]:
         """Finish the file (summary, indexes); returns the message count per topic."""
         if not self._closed:
             self._closed = True
-            for ch in self._channels.values():
+            for ch in [*self._channels.values(), *self._pose_ch.values(), *([self._tf_ch] if self._tf_ch else [])]:
                 ch.close()
             self._writer.close()
         return self.counts
@@ -104,7 +147,7 @@ def _iter_messages(path: Path, topics: set[str] | None, recover: bool):
     with open(path, "rb") as fh:
         if not recover:
             for _s, channel, message in make_reader(fh).iter_messages(log_time_order=False):
-                if topics is None or channel.topic in topics:
+                if channel.message_encoding == "json" and (topics is None or channel.topic in topics):
                     yield channel.topic, message.log_time, message.data
             return
         # Record by record: a file cut off mid-chunk (killed writer) still yields
@@ -113,7 +156,8 @@ def _iter_messages(path: Path, topics: set[str] | None, recover: bool):
         try:
             for record in StreamReader(fh, skip_magic=False, emit_chunks=False).records:
                 if isinstance(record, Channel):
-                    channels[record.id] = record.topic
+                    if record.message_encoding == "json":
+                        channels[record.id] = record.topic
                 elif isinstance(record, Message):
                     topic = channels.get(record.channel_id)
                     if topic is not None and (topics is None or topic in topics):
