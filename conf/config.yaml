@@ -5,7 +5,7 @@ defaults:
   - vitl_schema
   - vehicle: fdcl_quad
   - controller: geometric
-  - estimator: mocap
+  - estimator: dkf
   - runtime: sim
   - hardware: mock
   - perception: oracle

@@ -71,7 +71,7 @@ def test_expand_sweep_is_the_cartesian_product():
     "args,needle",
     [
         (["config", "vehicle.mass_kg=-1"], "vehicle.mass_kg: must be > 0"),
-        (["config", "estimator=nope"], "options in 'estimator': mocap, truth"),
+        (["config", "estimator=nope"], "options in 'estimator': dkf, mocap, truth"),
         (["config", "runtime.dt_s=0.003"], "hardware.imu.rate_hz: 200.0 Hz is not a whole number of runtime ticks"),
         (["fly", "+mission=hover", "controller.kx=[1,2]"], "controller.kx: needs 3 values"),
         (["fly", "-m", "+mission=hover", "vehicle.mass_kg=1,-2"], "vehicle.mass_kg: must be > 0, got -2.0"),

@@ -23,7 +23,8 @@ app = typer.Typer(no_args_is_help=True, add_completion=False, help="Vision-in-th
 bench_app = typer.Typer(no_args_is_help=True, help="Benchmarks: print a table and write JSON.")
 app.add_typer(bench_app, name="bench")
 
-console = Console()
+# Tables are wide: give them room even when stdout is not a terminal (CI logs, pipes).
+console = Console(width=max(Console().width, 120))
 err_console = Console(stderr=True)
 
 _PASS_THROUGH = {"allow_extra_args": True, "ignore_unknown_options": True}
@@ -110,6 +111,24 @@ def bench_loop(
     if json_path is not None:
         json_path.parent.mkdir(parents=True, exist_ok=True)
         json_path.write_text(json.dumps(out, indent=2))
+        console.print(f"wrote {json_path}")
+
+
+@bench_app.command("dkf")
+def bench_dkf_cmd(
+    json_path: Path = typer.Option(None, "--json", help="Write the figures to this JSON file."),
+    repeats: int = typer.Option(100, help="Delayed updates timed per delay and mode."),
+    gyro_bias: bool = typer.Option(True, "--gyro-bias/--no-gyro-bias", help="15-state filter (the flight default) or 12."),
+):
+    """Cost of the DKF per IMU step and per delayed update (0.05, 0.55, 5.5 s at 200 Hz) vs a numpy baseline."""
+    from vitlctl.estimation.bench import bench_dkf, print_bench_table
+
+    with console.status("timing the delayed Kalman filter..."):
+        result = bench_dkf(repeats=repeats, estimate_gyro_bias=gyro_bias)
+    print_bench_table(result, console)
+    if json_path is not None:
+        json_path.parent.mkdir(parents=True, exist_ok=True)
+        json_path.write_text(json.dumps(result, indent=2))
         console.print(f"wrote {json_path}")
 
 

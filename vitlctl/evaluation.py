@@ -8,6 +8,7 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
+from vitlctl.core import so3
 from vitlctl.core.metrics import pose_twist_table
 from vitlctl.nodes.controller import DISARMED_PHASES
 
@@ -96,3 +97,40 @@ def print_table(metrics: dict, console: Console | None = None, title: str = "Eva
                 f"{PAPER_MAE[part][q]:.3f}",
             )
     console.print(table)
+
+
+def nees_series(truth: dict, estimate: dict, cov: dict, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """NEES of the pose-and-velocity block (9 dof) at each covariance sample: ``(t, nees)``.
+
+    Error convention of the filter: ``R_true = R_est exp(dtheta)``, ``dx = x - x_est``,
+    ``dv = v - v_est``; the accelerometer bias is left out because the truth
+    topic does not carry the IMU's bias.
+    """
+    kt, ke, kc = (_index(d["t"], dt) for d in (truth, estimate, cov))
+    common = np.intersect1d(np.intersect1d(kt, ke), kc)
+    it, ie, ic = (np.searchsorted(k, common) for k in (kt, ke, kc))
+    r_true = np.asarray(truth["R"])[it]
+    r_est = np.asarray(estimate["R"])[ie]
+    rel = np.einsum("nji,njk->nik", r_est, r_true)
+    dtheta = np.stack([so3.log(np.ascontiguousarray(m)) for m in rel])
+    err = np.concatenate(
+        [dtheta, np.asarray(truth["x"])[it] - np.asarray(estimate["x"])[ie],
+         np.asarray(truth["v"])[it] - np.asarray(estimate["v"])[ie]], axis=1
+    )
+    p9 = np.asarray(cov["P"])[ic][:, :9, :9]
+    nees = np.einsum("ni,ni->n", err, np.linalg.solve(p9, err[..., None])[..., 0])
+    return np.asarray(truth["t"])[it], nees
+
+
+def consistency(truth: dict, estimate: dict, cov: dict, dt: float) -> dict:
+    """Mean NEES with its two-sided 95 % chi-square bounds for that many samples."""
+    from scipy.stats import chi2
+
+    _, nees = nees_series(truth, estimate, cov, dt)
+    k, dof = len(nees), 9
+    return {
+        "nees_mean": float(np.mean(nees)),
+        "nees_bounds95": [float(chi2.ppf(0.025, k * dof) / k), float(chi2.ppf(0.975, k * dof) / k)],
+        "dof": dof,
+        "samples": int(k),
+    }

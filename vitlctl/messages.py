@@ -91,6 +91,29 @@ class Estimate:
 
 
 @dataclass(frozen=True, slots=True)
+class Covariance:
+    """Full error covariance of the estimate at ``t`` (``/estimate_cov``, decimated).
+
+    Error order ``[dtheta (B), dx, dv, dba(, dbg)]`` as in ``vitlctl.core.dkf``.
+    """
+
+    t: float
+    P: np.ndarray
+
+
+@dataclass(frozen=True, slots=True)
+class FixOutcome:
+    """What the filter did with one pose fix (``/dkf``)."""
+
+    t: float  # capture time of the fix
+    t_handled: float  # filter time when it was handled
+    status: str  # applied, rejected, deferred, init
+    reason: str  # rejection class, or ""
+    nis: float  # normalised innovation squared (6 dof), nan if not computed
+    instance: int
+
+
+@dataclass(frozen=True, slots=True)
 class Command:
     """Controller output (``/command``): wrench, rotor commands and the attitude it asked for."""
 
@@ -112,7 +135,8 @@ class Event:
 
 
 MESSAGE_TYPES: dict[str, type] = {
-    cls.__name__: cls for cls in (State, ImuSample, MocapPose, PoseMeasurement, Desired, Estimate, Command, Event)
+    cls.__name__: cls
+    for cls in (State, ImuSample, MocapPose, PoseMeasurement, Desired, Estimate, Covariance, FixOutcome, Command, Event)
 }
 
 

@@ -22,7 +22,7 @@ from vitlctl import messages
 from vitlctl.config import ConfigError, build, validate
 from vitlctl.config.schema import VitlConfig
 from vitlctl.core.trajectory import Trajectory
-from vitlctl.evaluation import align, evaluate
+from vitlctl.evaluation import align, consistency, evaluate
 from vitlctl.frames import Pose
 from vitlctl.nodes.base import Node
 from vitlctl.nodes.mission import MissionNode, plan
@@ -198,7 +198,7 @@ def run_flight(cfg: DictConfig, out_dir: Path, record: bool | None = None) -> Fl
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
     flight = build_flight(typed)
-    collector = Collector(("truth", "estimate", "desired", "command"))
+    collector = Collector(("truth", "estimate", "desired", "command", "estimate_cov"))
     taps = [collector]
     recorder = None
     if typed.run.record if record is None else record:
@@ -218,6 +218,17 @@ def run_flight(cfg: DictConfig, out_dir: Path, record: bool | None = None) -> Fl
         flight.runtime.dt_s,
     )
     metrics = evaluate(hist)
+    summaries = {n.name: n.summary() for n in flight.nodes if hasattr(n, "summary")}
+    est = summaries.get("estimator", {})
+    if collector.rows["estimate_cov"]:
+        metrics["consistency"] = consistency(
+            collector.columns("truth"), collector.columns("estimate"), collector.columns("estimate_cov"),
+            flight.runtime.dt_s,
+        )
+        metrics["consistency"].update({k: est[k] for k in ("rejected", "fixes_applied", "mode") if k in est})
+    perception = summaries.get("perception")
+    if perception:
+        metrics["timing"] = perception
     metrics.update(
         {
             "duration_s": outcome.t_end,

@@ -5,9 +5,9 @@ defaults:
   - /schema/perception/oracle@_here_
   - _self_
 
-link_s: 0.17
+link_s: 0.19
 link_jitter_s: 0.01
-inference_s: 0.38
+inference_s: 0.36
 inference_jitter_s: 0.0
 depth_error_pct: 1.0
 lateral_error_pct: 0.3

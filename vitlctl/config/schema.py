@@ -77,7 +77,7 @@ class MissionConfig:
     speed_mps: float = fld(0.5, "peak leg speed the mission's legs refer to", unit="m/s", gt=0)
     climb_speed_mps: float = fld(0.3, "peak vertical speed of take-off and landing", unit="m/s", gt=0)
     accel_limit_mps2: float = fld(1.0, "peak acceleration of any move", unit="m/s^2", gt=0)
-    idle_s: float = fld(1.0, "time on the deck before take-off", unit="s", ge=0)
+    idle_s: float = fld(3.0, "time on the deck before take-off (the estimator converges on its first fixes)", unit="s", ge=0)
     hover_s: float = fld(3.0, "hover after take-off (and after each leg unless the leg says otherwise)", unit="s", ge=0)
     settle_s: float = fld(1.0, "time on the deck after landing before the run ends", unit="s", ge=0)
     legs: list[LegConfig] = field(default_factory=list)
@@ -137,22 +137,46 @@ class OraclePerceptionConfig:
     """True camera pose + estimator-like noise, delivered late (fast sweeps, no images).
 
     Defaults: the paper's worst case, 0.55 s from capture to fix at 5 Hz from 2
-    instances (0.17 s render and WiFi + 0.38 s busy in inference, so each
-    instance waits 0.02 s of its 0.4 s slot: the explicit wait that keeps
-    jitter from dropping frames), and TNN-MO-like errors (about 1 % of range
+    instances (0.19 s render and WiFi + 0.36 s busy in inference, so each
+    instance waits 0.04 s of its 0.4 s slot: the explicit wait that keeps the
+    link's jitter from dropping frames), and TNN-MO-like errors (about 1 % of range
     in depth, a few tenths of a percent across, 1.5 deg per axis in attitude).
     """
 
     _target_: str = "vitlctl.nodes.perception.OraclePerception"
-    link_s: float = fld(0.17, "capture to instance: render + WiFi latency (mean)", unit="s", ge=0)
+    link_s: float = fld(0.19, "capture to instance: render + WiFi latency (mean)", unit="s", ge=0)
     link_jitter_s: float = fld(0.01, "std of the link latency", unit="s", ge=0)
-    inference_s: float = fld(0.38, "time an instance is busy with one frame (mean)", unit="s", ge=0)
+    inference_s: float = fld(0.36, "time an instance is busy with one frame (mean)", unit="s", ge=0)
     inference_jitter_s: float = fld(0.0, "std of the inference time", unit="s", ge=0)
     depth_error_pct: float = fld(1.0, "position error along the optical axis, % of range to the ship (1 sigma)", unit="%", ge=0)
     lateral_error_pct: float = fld(0.3, "position error across the optical axis, % of range (1 sigma)", unit="%", ge=0)
     attitude_sigma_deg: float = fld(1.5, "attitude error per axis (1 sigma)", unit="deg", ge=0)
     reported_cov_scale: float = fld(1.0, "scale of the covariance the fixes report (1 = honest)", gt=0)
     ship_reference_m: list[float] = fld([8.0, 0.0, 2.5], "ship point that range is measured to, in S", unit="m", length=3)
+
+
+@dataclass
+class DkfEstimatorConfig:
+    """Delayed Kalman filter: IMU propagation, pose fixes applied at their capture time."""
+
+    _target_: str = "vitlctl.nodes.dkf.DkfEstimator"
+    mode: str = fld("delayed", "delayed: exact, at capture time; naive: the fix treated as current (ablation)",
+                    choices=("delayed", "naive"))
+    tau_max_s: float = fld(0.6, "oldest fix the history buffer can take (its size); must cover the latency's tail",
+                           unit="s", gt=0)
+    estimate_gyro_bias: bool = fld(True, "estimate the gyro bias too (15 instead of 12 error states); a VN-100 turn-on bias tilts the estimate otherwise")
+    gate_probability: float = fld(0.9999, "chi-square innovation gate on the 6-dof NIS (0 disables)", ge=0, lt=1)
+    future_tolerance_s: float = fld(0.01, "fixes stamped later than now + this are rejected", unit="s", ge=0)
+    gyro_noise_density: float = fld(6.1e-5, "assumed gyro white noise (VN-100)", unit="rad/s/sqrt(Hz)", gt=0)
+    accel_noise_density: float = fld(1.37e-3, "assumed accelerometer white noise (VN-100)", unit="m/s^2/sqrt(Hz)", gt=0)
+    gyro_bias_walk: float = fld(1e-5, "assumed gyro bias random walk", unit="rad/s^2/sqrt(Hz)", ge=0)
+    accel_bias_walk: float = fld(1e-4, "assumed accelerometer bias random walk", unit="m/s^3/sqrt(Hz)", gt=0)
+    default_fix_position_sigma_m: float = fld(0.1, "fix position sigma when a fix carries no covariance", unit="m", gt=0)
+    default_fix_attitude_sigma_deg: float = fld(2.0, "fix attitude sigma when a fix carries no covariance", unit="deg", gt=0)
+    initial_velocity_sigma_mps: float = fld(0.1, "prior velocity sigma at start (on the deck)", unit="m/s", gt=0)
+    initial_accel_bias_sigma: float = fld(0.05, "prior accelerometer bias sigma", unit="m/s^2", gt=0)
+    initial_gyro_bias_sigma: float = fld(0.002, "prior gyro bias sigma (with estimate_gyro_bias)", unit="rad/s", gt=0)
+    cov_rate_hz: float = fld(20.0, "rate of the full covariance on /estimate_cov (for NEES)", unit="Hz", ge=0)
 
 
 # --------------------------------------------------------------------------- runtime
@@ -209,7 +233,7 @@ class VitlConfig:
 GROUP_SCHEMAS: dict[str, dict[str, type]] = {
     "vehicle": {"quadrotor": VehicleConfig},
     "controller": {"geometric": GeometricControllerConfig},
-    "estimator": {"truth": TruthEstimatorConfig, "mocap": MocapEstimatorConfig},
+    "estimator": {"truth": TruthEstimatorConfig, "mocap": MocapEstimatorConfig, "dkf": DkfEstimatorConfig},
     "runtime": {"sim": SimRuntimeConfig},
     "perception": {"oracle": OraclePerceptionConfig},
     "scheduling": {"grid": GridSchedulingConfig},
@@ -232,6 +256,7 @@ __all__ = [
     "GeometricControllerConfig",
     "TruthEstimatorConfig",
     "MocapEstimatorConfig",
+    "DkfEstimatorConfig",
     "SimRuntimeConfig",
     "GridSchedulingConfig",
     "OraclePerceptionConfig",

@@ -271,8 +271,19 @@ def make_state(x=None, v=None, rot=None, omega=None, rotors=None) -> np.ndarray:
 def advance(s, on_ground, w_cmd, h, n, scalars, inertia, inertia_inv, pos, spin, f_ext, ground_z):
     """``n`` steps of ``h`` seconds with ground contact (``on_ground``: the contact state now).
 
-    Returns ``(state, on_ground, specific_force)`` at the end.
+    Returns ``(state, on_ground, specific_force)`` at the end.  In a tick that
+    touched the ground the specific force is the tick's average, from the
+    velocity change, so the accelerometer also feels the (otherwise
+    instantaneous) impact of a touchdown, as a real one does.
     """
+    v0 = s[3:6].copy()
+    touched = False
     for _ in range(n):
         s, on_ground = step(s, w_cmd, h, scalars, inertia, inertia_inv, pos, spin, f_ext, ground_z)
+        touched = touched or on_ground
+    if touched:
+        a = (s[3:6] - v0) / (n * h)
+        a[2] += scalars[P_GRAV]
+        r = s[6:15].copy().reshape(3, 3)
+        return s, on_ground, r.T @ a
     return s, on_ground, specific_force(s, on_ground, scalars, pos, spin, f_ext)

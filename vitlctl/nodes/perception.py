@@ -41,6 +41,20 @@ class OraclePerception(Node):
     def on_message(self, topic: str, msg: State, t: float) -> None:
         self.truth = msg
 
+    def summary(self) -> dict:
+        """Achieved rate and delay of the fixes, and drops (for metrics.json)."""
+        d = np.asarray(self.delays)
+        if d.size == 0:
+            return {"fixes": 0, "dropped": self.sched.dropped}
+        return {
+            "fixes": int(d.size),
+            "vision_rate_hz": float(self.sched.taken / max(self.sched.grid_time(self.sched.next_frame), 1e-9)),
+            "delay_mean_s": float(d.mean()),
+            "delay_p50_s": float(np.percentile(d, 50)),
+            "delay_p95_s": float(np.percentile(d, 95)),
+            "dropped": int(self.sched.dropped),
+        }
+
     def tick(self, t: float, bus: Bus) -> None:
         s = self.truth
         if s is None:

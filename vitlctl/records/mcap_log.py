@@ -189,7 +189,12 @@ def read_topics(path: str | Path, topics: list[str] | None = None, recover: bool
         cols = {}
         for key in items[0]:
             vals = [it[key] for it in items]
-            cols[key] = np.asarray(vals, dtype=object) if isinstance(vals[0], str) else np.asarray(vals)
+            if isinstance(vals[0], str):
+                cols[key] = np.asarray(vals, dtype=object)
+            elif any(v is None for v in vals):  # JSON has no NaN: orjson writes null
+                cols[key] = np.asarray([np.nan if v is None else v for v in vals], dtype=float)
+            else:
+                cols[key] = np.asarray(vals)
         cols["t_arrival"] = np.asarray(arrivals[name]) / _NS
         out[name] = cols
     return out
