@@ -65,27 +65,47 @@ def test_missing_file_is_one_line(tmp_path):
         read_topics(tmp_path / "nope.mcap")
 
 
-def test_sigkill_mid_flight_keeps_the_log_up_to_the_last_chunk(tmp_path):
-    run = tmp_path / "killed"
+def _fly_and_kill(run, whole_group: bool):
+    """Start a flight, SIGKILL it mid-run (its writer process too if ``whole_group``)."""
     proc = subprocess.Popen(
         [sys.executable, "-m", "vitlctl.cli", "fly", "+mission=outback", f"hydra.run.dir={run}"],
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
     )
     mcap = run / "flight.mcap"
     deadline = time.time() + 120
     while time.time() < deadline and (not mcap.exists() or mcap.stat().st_size < 1_500_000):
         time.sleep(0.05)
-    os.kill(proc.pid, signal.SIGKILL)
+    if whole_group:
+        os.killpg(proc.pid, signal.SIGKILL)
+    else:
+        os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
+    deadline = time.time() + 30
+    while time.time() < deadline and subprocess.run(["pgrep", "-s", str(proc.pid)], capture_output=True).stdout:
+        time.sleep(0.1)  # the writer finishing the file
     assert mcap.stat().st_size >= 1_500_000
-    with pytest.raises(Exception):
-        read_topics(mcap)  # no summary: a plain read fails...
-    topics = read_topics(mcap, recover=True)  # ...a recovering read gets every complete chunk
+    return mcap
+
+
+def _check_partial_log(topics):
     t = topics["truth"]["t"]
     assert len(t) > 1000 and np.all(np.diff(t) > 0)
     assert np.allclose(np.diff(t), 0.005)
     for name in ("imu", "estimate", "command", "desired"):
         assert abs(topics[name]["t"][-1] - t[-1]) < 0.5  # all topics up to the same point
+
+
+def test_sigkill_of_the_flight_leaves_a_finished_log(tmp_path):
+    mcap = _fly_and_kill(tmp_path / "killed", whole_group=False)
+    _check_partial_log(read_topics(mcap))  # the writer process finished the file: a plain read works
+
+
+def test_sigkill_of_everything_is_recovered_up_to_the_last_chunk(tmp_path):
+    run = tmp_path / "crashed"
+    mcap = _fly_and_kill(run, whole_group=True)
+    with pytest.raises(Exception):
+        read_topics(mcap)  # no summary: a plain read fails...
+    _check_partial_log(read_topics(mcap, recover=True))  # ...a recovering read gets every complete chunk
     result = make_report(run)
     assert result["recovered"] is True
     assert result["metrics"]["control"]["position"]["mae"] < 0.5  # a sane table from the partial flight

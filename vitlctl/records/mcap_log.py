@@ -1,7 +1,7 @@
 """MCAP logging of the message vocabulary, and reading it back as arrays.
 
-Writing goes through Foxglove's SDK (``foxglove-sdk``: a Rust MCAP writer, about
-1 us per message, and Foxglove's own schemas where a standard one exists).
+Writing goes through Foxglove's SDK (``foxglove-sdk``: a Rust MCAP writer, and
+Foxglove's own schemas where a standard one exists), in a writer process.
 Each of our messages is one JSON message with a JSON schema on its topic;
 ``log_time`` is its arrival on the bus, and its capture stamp is the ``t``
 field inside, so delays are in the log.  Chunks are small (64 KiB) so a run
@@ -12,6 +12,8 @@ recover=True)`` reads such a file up to the last complete record.
 from __future__ import annotations
 
 import dataclasses
+import multiprocessing as mp
+import struct
 from pathlib import Path
 from typing import Any
 
@@ -64,17 +66,16 @@ def _fox_time(t: float) -> Timestamp:
     return Timestamp(sec=sec, nsec=int(round((t - sec) * 1e9)) % 1_000_000_000)
 
 
-class McapRecorder:
-    """Bus tap that records every delivered message into ``path``.
+class McapWriter:
+    """Writes encoded messages into an MCAP file (runs in the recorder's writer process).
 
     Besides our JSON topics, ``truth`` and ``estimate`` are also written as
     Foxglove ``PoseInFrame`` (``/viz/<topic>_pose``) and ``FrameTransforms``
     (``/tf``: ship -> body_truth / body_estimate) at ``viz_rate_hz``, so
-    Foxglove's 3D panel shows the flight with no extension.  Compression runs
-    on the writing thread (``compression_threads=0``): the flight stays on one core.
+    Foxglove's 3D panel shows the flight with no extension.
     """
 
-    def __init__(self, path: str | Path, topic_types: dict[str, str] | None = None, viz_rate_hz: float = 50.0):
+    def __init__(self, path: str | Path, viz_rate_hz: float = 50.0):
         self.path = Path(path)
         self._viz_period = 1.0 / viz_rate_hz if viz_rate_hz > 0 else None
         self._viz_next: dict[str, float] = {}
@@ -82,64 +83,165 @@ class McapRecorder:
         opts = MCAPWriteOptions(
             compression=MCAPCompression.Zstd, chunk_size=CHUNK_BYTES, compression_threads=0, compression_level=1, profile=""
         )
-        try:
-            self._writer = foxglove.open_mcap(str(self.path), allow_overwrite=True, context=self._ctx, writer_options=opts)
-        except Exception as exc:  # noqa: BLE001 - the SDK raises its own types; one line for the user
-            raise RecordingError(f"{self.path}: cannot open for writing ({exc})") from None
+        self._writer = foxglove.open_mcap(str(self.path), allow_overwrite=True, context=self._ctx, writer_options=opts)
         self._channels: dict[str, foxglove.Channel] = {}
         self._log: dict[str, Any] = {}
         self.counts: dict[str, int] = {}
-        self._closed = False
         self._pose_ch: dict[str, PoseInFrameChannel] = {}
         self._tf_ch = FrameTransformsChannel("/tf", context=self._ctx) if self._viz_period else None
 
-    def _viz(self, topic: str, msg: Any, t_arrival: float) -> None:
-        nxt = self._viz_next.get(topic, -1.0)
-        if msg.t + 1e-9 < nxt:
+    def add_channel(self, topic: str, type_name: str, schema: bytes) -> None:
+        sch = foxglove.Schema(name=f"vitlctl.{type_name}", encoding="jsonschema", data=schema)
+        ch = foxglove.Channel(f"/{topic}", schema=sch, message_encoding="json", context=self._ctx)
+        self._channels[topic] = ch
+        self._log[topic] = ch.base.log  # the SDK's native log(bytes, log_time): no Python wrapper per message
+        self.counts[topic] = 0
+
+    def write(self, topic: str, log_ns: int, data: bytes) -> None:
+        self._log[topic](data, log_ns)
+        self.counts[topic] += 1
+        if self._viz_period is not None and topic in _VIZ_FRAMES:
+            self._viz(topic, log_ns, data)
+
+    def _viz(self, topic: str, log_ns: int, data: bytes) -> None:
+        if log_ns < self._viz_next.get(topic, -1):
             return
-        self._viz_next[topic] = msg.t + self._viz_period
-        q = so3.to_quat(np.ascontiguousarray(msg.R))  # w, x, y, z
-        stamp = _fox_time(msg.t)
-        pos = Vector3(x=float(msg.x[0]), y=float(msg.x[1]), z=float(msg.x[2]))
+        msg = orjson.loads(data)
+        t = float(msg["t"])
+        self._viz_next[topic] = log_ns + int((self._viz_period - 1e-6) * _NS)
+        q = so3.to_quat(np.ascontiguousarray(msg["R"], dtype=float))  # w, x, y, z
+        stamp = _fox_time(t)
+        pos = Vector3(x=float(msg["x"][0]), y=float(msg["x"][1]), z=float(msg["x"][2]))
         rot = Quaternion(x=float(q[1]), y=float(q[2]), z=float(q[3]), w=float(q[0]))
         ch = self._pose_ch.get(topic)
         if ch is None:
             ch = self._pose_ch[topic] = PoseInFrameChannel(f"/viz/{topic}_pose", context=self._ctx)
-        log_ns = int(t_arrival * _NS)
         ch.log(PoseInFrame(timestamp=stamp, frame_id="ship", pose=Pose(position=pos, orientation=rot)), log_time=log_ns)
         tf = FrameTransform(timestamp=stamp, parent_frame_id="ship", child_frame_id=_VIZ_FRAMES[topic],
                             translation=pos, rotation=rot)
         self._tf_ch.log(FrameTransforms(transforms=[tf]), log_time=log_ns)
 
-    def _channel(self, topic: str, msg: Any) -> foxglove.Channel:
-        cls = type(msg)
-        schema = foxglove.Schema(
-            name=f"vitlctl.{cls.__name__}", encoding="jsonschema", data=orjson.dumps(json_schema(cls))
-        )
-        ch = foxglove.Channel(f"/{topic}", schema=schema, message_encoding="json", context=self._ctx)
-        self._channels[topic] = ch
-        self._log[topic] = ch.base.log  # the SDK's native log(bytes, log_time): skips a Python wrapper per message
-        self.counts[topic] = 0
-        return ch
+    def close(self) -> None:
+        for ch in [*self._channels.values(), *self._pose_ch.values(), *([self._tf_ch] if self._tf_ch else [])]:
+            ch.close()
+        self._writer.close()
+
+
+# A batch is a byte string of frames: header (channel id, log ns, payload
+# length) + payload.  Channel id 0xFFFF announces a channel; its payload is
+# JSON [channel id, topic, type name, schema].
+_HEADER = struct.Struct("<HqI")
+_ANNOUNCE = 0xFFFF
+BATCH = 512
+
+
+def _writer_main(path: str, viz_rate_hz: float, conn, flight_end) -> None:
+    """The writer process: apply batches until told to stop or until the flight's end of the pipe closes."""
+    if flight_end is not None:
+        flight_end.close()  # a forked child holds a copy: without closing it, EOF would never come
+    try:
+        writer = McapWriter(path, viz_rate_hz)
+    except Exception as exc:  # noqa: BLE001 - reported to the flight as one line
+        conn.send(("error", f"{path}: cannot open for writing ({exc})"))
+        return
+    conn.send(("ok", ""))
+    topics: dict[int, str] = {}
+    unpack = _HEADER.unpack_from
+    hsize = _HEADER.size
+    try:
+        while True:
+            try:
+                buf = conn.recv_bytes()
+            except (EOFError, OSError):
+                break  # the flight died: finish the file with what arrived
+            if not buf:
+                break
+            off, end = 0, len(buf)
+            while off < end:
+                cid, log_ns, n = unpack(buf, off)
+                off += hsize
+                payload = buf[off : off + n]
+                off += n
+                if cid == _ANNOUNCE:
+                    num, topic, type_name, schema = orjson.loads(payload)
+                    topics[num] = topic
+                    writer.add_channel(topic, type_name, schema.encode())
+                else:
+                    writer.write(topics[cid], log_ns, payload)
+    finally:
+        writer.close()
+        try:
+            conn.send(("counts", writer.counts))
+        except (BrokenPipeError, OSError):
+            pass
+
+
+class McapRecorder:
+    """Bus tap that records every delivered message into ``path``.
+
+    The flight's thread only encodes each message (orjson, ~2 us) and batches
+    it; a writer process owns the file (``McapWriter``), so record building
+    and zstd compression run beside the 200 Hz loop instead of inside it.  If
+    the flight process dies, the writer sees its pipe close and finishes the
+    file with every batch it received; if the writer dies, the flight stops
+    with ``RecordingError`` rather than fly on unrecorded.
+    """
+
+    def __init__(self, path: str | Path, topic_types: dict[str, str] | None = None, viz_rate_hz: float = 50.0):
+        self.path = Path(path)
+        ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context("spawn")
+        self._conn, child = ctx.Pipe()
+        forked = ctx.get_start_method() == "fork"
+        self._proc = ctx.Process(target=_writer_main, args=(str(self.path), viz_rate_hz, child, self._conn if forked else None),
+                                 daemon=True, name="vitlctl-mcap-writer")
+        self._proc.start()
+        child.close()
+        status, detail = self._conn.recv()
+        if status != "ok":
+            self._proc.join(timeout=5)
+            raise RecordingError(detail)
+        self._frames: list[bytes] = []
+        self._ids: dict[str, int] = {}
+        self.counts: dict[str, int] = {}
+        self._closed = False
 
     def __call__(self, topic: str, msg: Any, t_arrival: float) -> None:
-        log = self._log.get(topic)
-        if log is None:
-            self._channel(topic, msg)
-            log = self._log[topic]
-        log(orjson.dumps(msg, option=_JSON_OPTS), int(t_arrival * _NS))
-        self.counts[topic] += 1
-        if self._viz_period is not None and topic in _VIZ_FRAMES:
-            self._viz(topic, msg, t_arrival)
+        cid = self._ids.get(topic)
+        if cid is None:
+            cid = self._ids[topic] = len(self._ids)
+            cls = type(msg)
+            info = orjson.dumps([cid, topic, cls.__name__, orjson.dumps(json_schema(cls)).decode()])
+            self._frames += (_HEADER.pack(_ANNOUNCE, 0, len(info)), info)
+        data = orjson.dumps(msg, option=_JSON_OPTS)
+        frames = self._frames
+        frames.append(_HEADER.pack(cid, int(t_arrival * _NS), len(data)))
+        frames.append(data)
+        if len(frames) >= 2 * BATCH:
+            self._send()
+
+    def _send(self) -> None:
+        try:
+            self._conn.send_bytes(b"".join(self._frames))
+        except (BrokenPipeError, OSError) as exc:
+            raise RecordingError(f"{self.path}: the MCAP writer process died ({exc})") from None
+        self._frames = []
 
     def close(self) -> dict[str, int]:
-        """Finish the file (summary, indexes); returns the message count per topic."""
-        if not self._closed:
-            self._closed = True
-            for ch in [*self._channels.values(), *self._pose_ch.values(), *([self._tf_ch] if self._tf_ch else [])]:
-                ch.close()
-            self._writer.close()
-        return self.counts
+        """Flush, finish the file (summary, indexes) and return the message count per topic."""
+        if self._closed:
+            return self.counts
+        self._closed = True
+        if self._frames:
+            self._send()
+        self._conn.send_bytes(b"")
+        try:
+            status, counts = self._conn.recv()
+        except EOFError:
+            raise RecordingError(f"{self.path}: the MCAP writer process exited before finishing the file") from None
+        self._proc.join(timeout=30)
+        self._conn.close()
+        self.counts = counts
+        return counts
 
 
 def _iter_messages(path: Path, topics: set[str] | None, recover: bool):
