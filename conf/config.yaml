@@ -10,6 +10,7 @@ defaults:
   - hardware: mock
   - perception: oracle
   - scheduling: grid
+  - renderer: mesh
   - _self_
 
 seed: 0

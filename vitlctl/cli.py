@@ -23,6 +23,16 @@ app = typer.Typer(no_args_is_help=True, add_completion=False, help="Vision-in-th
 bench_app = typer.Typer(no_args_is_help=True, help="Benchmarks: print a table and write JSON.")
 app.add_typer(bench_app, name="bench")
 
+
+def _register_subcommands() -> None:
+    from vitlctl.render.cli import bench_render_command, render_app
+
+    app.add_typer(render_app, name="render")
+    bench_app.command("render")(bench_render_command)
+
+
+_register_subcommands()
+
 # Tables are wide: give them room even when stdout is not a terminal (CI logs, pipes).
 console = Console(width=max(Console().width, 120))
 err_console = Console(stderr=True)

@@ -27,6 +27,7 @@ from vitlctl.frames import Pose
 from vitlctl.nodes.base import Node
 from vitlctl.nodes.mission import MissionNode, plan
 from vitlctl.records import McapRecorder
+from vitlctl.scene.camera import Camera
 from vitlctl.seeding import component_rng
 from vitlctl.vehicle import Quadrotor
 
@@ -122,10 +123,12 @@ def build_flight(cfg: VitlConfig) -> Flight:
     mission = MissionNode(cfg.mission, trajectory, dt)
     built: dict[str, Node] = dict(hardware.nodes())
     built["mission"] = mission
+    camera = Camera.from_config(cfg.renderer.camera)
     built["perception"] = build(
-        cfg.perception, scheduling=cfg.scheduling, vehicle=vehicle, rng=component_rng(cfg.seed, "perception"), period_s=dt
+        cfg.perception, scheduling=cfg.scheduling, vehicle=vehicle, camera=camera,
+        rng=component_rng(cfg.seed, "perception"), period_s=dt,
     )
-    built["estimator"] = build(cfg.estimator, vehicle=vehicle, ship=ship, period_s=dt)
+    built["estimator"] = build(cfg.estimator, vehicle=vehicle, ship=ship, period_s=dt, camera=camera)
     built["controller"] = build(cfg.controller, vehicle=vehicle)
     graph = load_graph("vitl")
     return Flight(cfg, vehicle, trajectory, runtime, check_graph(graph, built), mission, graph)

@@ -76,9 +76,9 @@ def fixes_in_body(run: RunData) -> tuple[np.ndarray, np.ndarray, np.ndarray] | N
     fix = run.topics.get("fix")
     if fix is None or len(fix["t"]) == 0:
         return None
-    veh = run.config.get("vehicle", {})
-    r_bc = camera_rotation_forward(float(veh.get("camera_pitch_down_deg", 0.0)))
-    p_bc = np.asarray(veh.get("camera_position_m", [0.0, 0.0, 0.0]), dtype=float)
+    cam = run.config.get("renderer", {}).get("camera", {})
+    r_bc = camera_rotation_forward(float(cam.get("pitch_down_deg", 0.0)))
+    p_bc = np.asarray(cam.get("position_in_body_m", [0.0, 0.0, 0.0]), dtype=float)
     r_sb = np.einsum("nij,kj->nik", fix["R"], r_bc)  # R_SC R_BC^T
     p_sb = fix["p"] - np.einsum("nij,j->ni", r_sb, p_bc)
     order = np.argsort(fix["t"])
@@ -143,13 +143,17 @@ def plot_histories(run: RunData, out: Path) -> list[Path]:
     return paths
 
 
-def ship_outline() -> list[np.ndarray] | None:
-    """Polylines (N, 3) of the ship in S for the trajectory views, if the scene module provides them."""
-    try:
-        from vitlctl.scene import ship_outline_polylines  # provided by the ship scene
-    except ImportError:
-        return None
-    return ship_outline_polylines()
+def ship_outline() -> list[np.ndarray]:
+    """Closed polylines (N, 3) of the procedural ship's solid faces in S, for the trajectory views."""
+    from vitlctl.scene.ship import build_ship
+
+    lines = []
+    for part in build_ship().parts:
+        if part.decal:
+            continue
+        for poly in part.polygons:
+            lines.append(np.vstack([poly, poly[:1]]))
+    return lines
 
 
 def plot_trajectory_views(run: RunData, out: Path) -> list[Path]:

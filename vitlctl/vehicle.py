@@ -6,7 +6,7 @@ import numpy as np
 
 from vitlctl.config.schema import VehicleConfig
 from vitlctl.core import dynamics
-from vitlctl.frames import G, camera_rotation_forward
+from vitlctl.frames import G
 
 
 def rotor_layout(frame: str, arm_m: float) -> tuple[np.ndarray, np.ndarray]:
@@ -35,8 +35,6 @@ class Quadrotor:
         self.t_max = self.kf * self.w_max**2
         self.gear_height = float(cfg.gear_height_m)
         self.marker_offset = np.asarray(cfg.marker_offset_m, dtype=float)
-        self.camera_position = np.asarray(cfg.camera_position_m, dtype=float)  # p_BC
-        self.camera_rotation = camera_rotation_forward(cfg.camera_pitch_down_deg)  # R_BC
         self.alloc = dynamics.allocation_matrix(self.rotor_pos, self.rotor_spin, cfg.torque_to_thrust_m)
         self.alloc_inv = np.ascontiguousarray(np.linalg.inv(self.alloc))
         self.packed = dynamics.pack_params(

@@ -16,6 +16,7 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 
 from vitlctl.config.fields import fld
+from vitlctl.render.config import GaussianRendererConfig, MeshRendererConfig
 
 # --------------------------------------------------------------------------- vehicle
 
@@ -38,8 +39,6 @@ class VehicleConfig:
     drag_coeff_ns_per_m: float = fld(0.0, "linear translational drag coefficient", unit="N s/m", ge=0)
     gear_height_m: float = fld(0.1, "CoM height above the deck when resting on the gear", unit="m", ge=0)
     marker_offset_m: list[float] = fld([0.0, 0.0, 0.08], "Vicon marker-frame origin in the body frame", unit="m", length=3)
-    camera_position_m: list[float] = fld([0.12, 0.0, 0.0], "camera centre in the body frame (p_BC)", unit="m", length=3)
-    camera_pitch_down_deg: float = fld(10.0, "forward camera tilted down by this much (R_BC)", unit="deg", ge=-90, le=90)
 
     def check(self) -> list[str]:
         errs = []
@@ -223,6 +222,7 @@ class VitlConfig:
     hardware: Any = MISSING
     perception: Any = MISSING
     scheduling: Any = MISSING
+    renderer: Any = MISSING  # also holds the camera (intrinsics and T_BC) that every component uses
     mission: MissionConfig = field(default_factory=MissionConfig)
     ship: ShipConfig = field(default_factory=ShipConfig)
     run: RunConfig = field(default_factory=RunConfig)
@@ -237,6 +237,7 @@ GROUP_SCHEMAS: dict[str, dict[str, type]] = {
     "runtime": {"sim": SimRuntimeConfig},
     "perception": {"oracle": OraclePerceptionConfig},
     "scheduling": {"grid": GridSchedulingConfig},
+    "renderer": {"mesh": MeshRendererConfig, "gaussian": GaussianRendererConfig},
 }
 
 

@@ -13,6 +13,7 @@ from vitlctl.estimation.dkf import DelayedKalmanFilter
 from vitlctl.frames import Pose
 from vitlctl.messages import Covariance, FixOutcome, PoseMeasurement
 from vitlctl.nodes.base import Bus, Node
+from vitlctl.scene.camera import Camera
 from vitlctl.vehicle import Quadrotor
 
 
@@ -30,10 +31,10 @@ class DkfEstimator(Node):
     subscribes = ("imu", "fix")
     publishes = ("estimate", "estimate_cov", "dkf")
 
-    def __init__(self, cfg: DkfEstimatorConfig, vehicle: Quadrotor, ship: Pose, period_s: float):
+    def __init__(self, cfg: DkfEstimatorConfig, vehicle: Quadrotor, ship: Pose, period_s: float, camera: Camera):
         self.cfg = cfg
         self.period_s = period_s
-        self.T_BC = Pose(vehicle.camera_rotation, vehicle.camera_position)
+        self.T_BC = camera.T_BC
         self.noise = ImuNoise(cfg.gyro_noise_density, cfg.accel_noise_density, cfg.gyro_bias_walk, cfg.accel_bias_walk)
         sp, sr = cfg.default_fix_position_sigma_m, math.radians(cfg.default_fix_attitude_sigma_deg)
         self.default_cov = np.diag([sp**2] * 3 + [sr**2] * 3)

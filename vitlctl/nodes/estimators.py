@@ -21,7 +21,7 @@ class TruthEstimator(Node):
     subscribes = ("truth",)
     publishes = ("estimate",)
 
-    def __init__(self, cfg: TruthEstimatorConfig, vehicle: Quadrotor, ship: Pose, period_s: float):
+    def __init__(self, cfg: TruthEstimatorConfig, vehicle: Quadrotor, ship: Pose, period_s: float, camera=None):
         self.period_s = period_s
         self.state: State | None = None
         self._zero3 = np.zeros(3)
@@ -49,7 +49,7 @@ class MocapEstimator(Node):
     subscribes = ("mocap", "imu")
     publishes = ("estimate",)
 
-    def __init__(self, cfg: MocapEstimatorConfig, vehicle: Quadrotor, ship: Pose, period_s: float):
+    def __init__(self, cfg: MocapEstimatorConfig, vehicle: Quadrotor, ship: Pose, period_s: float, camera=None):
         self.period_s = period_s
         self.offset = vehicle.marker_offset
         self.ship = ship

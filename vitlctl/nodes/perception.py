@@ -9,6 +9,7 @@ from vitlctl.core import sensors
 from vitlctl.core.scheduling import GridScheduler
 from vitlctl.messages import Event, PoseMeasurement, State
 from vitlctl.nodes.base import Bus, Node
+from vitlctl.scene.camera import Camera
 from vitlctl.vehicle import Quadrotor
 
 
@@ -26,12 +27,12 @@ class OraclePerception(Node):
     publishes = ("fix", "events")
 
     def __init__(self, cfg: OraclePerceptionConfig, *, scheduling: GridSchedulingConfig, vehicle: Quadrotor,
-                 rng: np.random.Generator, period_s: float):
+                 camera: Camera, rng: np.random.Generator, period_s: float):
         self.cfg = cfg
         self.period_s = period_s
         self.sched = GridScheduler(scheduling.rate_hz, scheduling.instances, t0=scheduling.start_s)
-        self.r_bc = vehicle.camera_rotation
-        self.p_bc = vehicle.camera_position
+        self.r_bc = camera.T_BC.R
+        self.p_bc = camera.T_BC.p
         self.reference = np.asarray(cfg.ship_reference_m, dtype=float)
         self.sig_rot = np.deg2rad(cfg.attitude_sigma_deg)
         self.rng = rng

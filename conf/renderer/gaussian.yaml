@@ -1,0 +1,24 @@
+# 3D Gaussian Splatting renderer of a standard INRIA-layout .ply (numba tile
+# rasteriser on the CPU; gsplat's CUDA rasteriser where CUDA and gsplat exist).
+# Empty ply_path renders the procedural ship turned into Gaussians in memory;
+# `vitlctl render export-ply ship.ply` writes the same model to a file, and a
+# lab's trained ship drops in with renderer.ply_path=/path/to/point_cloud.ply
+# (plus ply_position_in_ship_m / ply_rpy_deg / ply_scale to place it in S).
+defaults:
+  - /schema/renderer/gaussian@_here_
+  - _self_
+
+ply_path: ""
+procedural_gaussians: 200000
+backend: auto
+background: sea_sky
+max_sh_degree: 3
+camera:
+  width_px: 640
+  height_px: 480
+  fx_px: 420.0
+  fy_px: 420.0
+  cx_px: 319.5
+  cy_px: 239.5
+  position_in_body_m: [0.10, 0.0, -0.05]
+  pitch_down_deg: 8.0

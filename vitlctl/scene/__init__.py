@@ -1,0 +1,1 @@
+"""The ship scene: the procedural vessel and its keypoint components, the camera, the look of sea and sky."""
