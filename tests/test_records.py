@@ -32,6 +32,9 @@ def sample_messages():
                                       rng.normal(size=3), rng.normal(size=12)),
         "command": messages.Command(0.5, 19.1, rng.normal(size=3), rng.normal(size=4), r, True),
         "estimate_cov": messages.Covariance(0.5, np.eye(15) * 1e-3),
+        "status.fc": messages.Status(0.5, "fc", {"fixes": 3, "phase": "leg1"}),
+        "image.0": messages.Image(0.2, 4, 0, rng.integers(0, 255, size=(48, 64, 3), dtype=np.uint8), rng.normal(size=3),
+                                  r),
         "dkf": messages.FixOutcome(0.1, 0.5, "rejected", "gate", float("nan"), 1),
         "events": messages.Event(0.5, "frame_dropped", "frame 3: instance 1 busy"),
     }
@@ -43,8 +46,10 @@ def test_every_message_type_round_trips(tmp_path):
     rec = McapRecorder(tmp_path / "rt.mcap")
     for topic, m in msgs.items():
         rec(topic, m, 0.6)
-    assert rec.close() == {t: 1 for t in msgs}
+    assert rec.close() == {**{t: 1 for t in msgs}, "camera/compressed": 1}
     back = read_topics(tmp_path / "rt.mcap")
+    image = msgs.pop("image.0")  # logged as its metadata (JSON) and a JPEG on /camera/compressed
+    assert np.array_equal(back["image.0"]["p_SC"][0], image.p_SC) and back["image.0"]["frame"][0] == 4
     for topic, m in msgs.items():
         cols = back[topic]
         assert np.isclose(cols["t_arrival"][0], 0.6)

@@ -142,6 +142,152 @@ def bench_dkf_cmd(
         console.print(f"wrote {json_path}")
 
 
+def _parse_instances(spec: str) -> list[int]:
+    """'1..4' -> [1, 2, 3, 4]; '2' -> [2]; '1,3' -> [1, 3]."""
+    try:
+        if ".." in spec:
+            lo, hi = (int(x) for x in spec.split(".."))
+            out = list(range(lo, hi + 1))
+        else:
+            out = [int(x) for x in spec.split(",")]
+    except ValueError:
+        _fail(f"--instances: expected N, A..B or A,B,..., got {spec!r}")
+    if not out or min(out) < 1:
+        _fail(f"--instances: needs at least one instance, got {spec!r}")
+    return out
+
+
+@bench_app.command("inference", context_settings=_PASS_THROUGH)
+def bench_inference_cmd(
+    ctx: typer.Context,
+    instances: str = typer.Option("1..4", help="Instance counts: N, A..B or A,B,..."),
+    duration: float = typer.Option(20.0, help="Measured seconds per configuration (after a 3 s warm-up)."),
+    rate: float = typer.Option(20.0, help="Commanded frame rate; above the throughput so every instance stays busy."),
+    json_path: Path = typer.Option(None, "--json", help="Write the figures to this JSON file (and the plot beside it)."),
+):
+    """Fix rate and delay of 1..N parallel staggered estimator instances, without and with the flight controller.
+
+    Extra arguments are config overrides, e.g. ``perception=oracle`` or a model size
+    (``perception.checkpoint=...``).
+    """
+    from datetime import datetime
+
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from vitlctl.runtime.realtime import bench_inference
+
+    counts = _parse_instances(instances)
+    if duration <= 0:
+        _fail(f"--duration: must be > 0, got {duration}")
+    overrides, _ = _split_args(list(ctx.args))
+    overrides = ["+mission=outback", "runtime=realtime", f"scheduling.rate_hz={rate}",
+                 "runtime.show_status=false", *overrides]
+    cfg, typed = _validated(overrides)
+    run_dir = Path("runs") / "bench" / f"inference-{datetime.now():%Y-%m-%d-%H-%M-%S}"
+    run_dir.mkdir(parents=True, exist_ok=True)
+    total = len(counts) * 2
+    with Progress(TextColumn("{task.description}"), BarColumn(), TimeRemainingColumn(), console=console) as prog:
+        task = prog.add_task("inference bench", total=total)
+        done_cfgs = {}
+
+        def progress(n, with_fc, frac):
+            key = (n, with_fc)
+            done_cfgs[key] = frac
+            prog.update(task, completed=sum(done_cfgs.values()),
+                        description=f"{n} instance{'s' if n > 1 else ''} {'with' if with_fc else 'without'} FC")
+
+        result = bench_inference(typed, counts, duration, run_dir, progress=progress)
+    result["perception"] = type(typed.perception).__name__
+    result["overrides"] = overrides
+    table = Table(title=f"bench inference ({result['perception']}, commanded {rate:g} Hz, {duration:g} s each)")
+    for col in ("instances", "w/o FC Hz", "w/o FC delay s", "w/ FC Hz", "w/ FC delay s", "p95 delay w/ FC", "FC misses"):
+        table.add_column(col, justify="right")
+    by = {(r["instances"], r["with_fc"]): r for r in result["rows"]}
+    for n in counts:
+        a, b = by[(n, False)], by[(n, True)]
+        table.add_row(str(n), f"{a['frequency_hz']:.2f}", f"{a['delay_s']:.3f}", f"{b['frequency_hz']:.2f}",
+                      f"{b['delay_s']:.3f}", f"{b['delay_p95_s']:.3f}", str(b["fc_deadline_misses"]))
+    console.print(table)
+    out_json = json_path or (run_dir / "bench_inference.json")
+    out_json.parent.mkdir(parents=True, exist_ok=True)
+    out_json.write_text(json.dumps(result, indent=2))
+    plot = out_json.with_suffix(".png")
+    _plot_throughput_delay(result, plot)
+    console.print(f"wrote {out_json} and {plot}")
+
+
+@app.command(context_settings=_PASS_THROUGH)
+def soak(
+    ctx: typer.Context,
+    duration: float = typer.Option(3600.0, help="Seconds to run."),
+    window: float = typer.Option(60.0, help="Seconds per reported window."),
+    json_path: Path = typer.Option(None, "--json", help="Write the windows and trends to this JSON file."),
+):
+    """Long real-time run at the commanded rate: rate, delay and memory per window, and their trends per hour.
+
+    Extra arguments are config overrides, e.g. ``scheduling.rate_hz=8.5 scheduling.instances=3``.
+    """
+    from datetime import datetime
+
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from vitlctl.runtime.realtime import soak as run_soak
+
+    overrides, _ = _split_args(list(ctx.args))
+    overrides = ["+mission=hover", f"mission.hover_s={duration + 60:g}", "runtime=realtime",
+                 "runtime.show_status=false", *overrides]
+    cfg, typed = _validated(overrides)
+    run_dir = Path("runs") / "soak" / f"{datetime.now():%Y-%m-%d-%H-%M-%S}"
+    run_dir.mkdir(parents=True, exist_ok=True)
+    with Progress(TextColumn("{task.description}"), BarColumn(), TimeRemainingColumn(), console=console) as prog:
+        task = prog.add_task("soak", total=1.0)
+
+        def progress(frac, w):
+            prog.update(task, completed=frac, description=(
+                f"soak: {w['frequency_hz']:.2f} Hz, delay {w['delay_mean_s']:.3f} s, "
+                f"{sum(v for v in w['rss_mb'].values() if v == v):.0f} MB"))
+
+        result = run_soak(typed, duration, window, run_dir, progress=progress)
+    table = Table(title=f"soak: commanded {result['commanded_rate_hz']:g} Hz from {result['instances']} instances")
+    for col in ("t [s]", "rate Hz", "delay s", "p95 s", "dropped", "memory MB"):
+        table.add_column(col, justify="right")
+    for w in result["windows"]:
+        table.add_row(f"{w['t_end_s']:.0f}", f"{w['frequency_hz']:.3f}", f"{w['delay_mean_s']:.3f}",
+                      f"{w['delay_p95_s']:.3f}", str(w["dropped_total"]),
+                      f"{sum(v for v in w['rss_mb'].values() if v == v):.0f}")
+    console.print(table)
+    tr = result["trend_per_hour"]
+    console.print(f"trend per hour: rate {tr['frequency_hz']:+.4f} Hz, delay {tr['delay_mean_s']:+.4f} s, "
+                  f"memory {tr['rss_total_mb']:+.1f} MB", highlight=False)
+    out = json_path or (run_dir / "soak.json")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=2))
+    console.print(f"wrote {out}")
+
+
+def _plot_throughput_delay(result: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4.2))
+    for with_fc, style in ((False, "o-"), (True, "s--")):
+        rows = [r for r in result["rows"] if r["with_fc"] == with_fc]
+        ax.plot([r["delay_s"] for r in rows], [r["frequency_hz"] for r in rows], style,
+                label="with flight controller" if with_fc else "without flight controller")
+        for r in rows:
+            ax.annotate(str(r["instances"]), (r["delay_s"], r["frequency_hz"]), textcoords="offset points", xytext=(5, 4))
+    ax.set_xlabel("average delay, capture to fix [s]")
+    ax.set_ylabel("average fix rate [Hz]")
+    ax.set_title("throughput-delay trade-off (labels: instances)")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 @app.command()
 def report(run_dirs: list[Path] = typer.Argument(..., help="One run folder, or several to compare.")):
     """Evaluation table and figures of recorded flights (``RUN_DIR/report/``); several runs are compared."""

@@ -64,6 +64,32 @@ class PoseMeasurement:
 
 
 @dataclass(frozen=True, slots=True)
+class Image:
+    """A rendered camera frame for one estimator instance (``/image.<k>``).
+
+    ``t`` is the capture time: the time of the motion-capture pose it was
+    rendered from, which ``p_SC``/``R_SC`` hold (ground truth for evaluation
+    and for the oracle, never for the filter).
+    """
+
+    t: float
+    frame: int  # index on the scheduling grid
+    instance: int  # the estimator instance it is scheduled for
+    pixels: np.ndarray  # (H, W, 3) uint8 RGB
+    p_SC: np.ndarray
+    R_SC: np.ndarray
+
+
+@dataclass(frozen=True, slots=True)
+class Status:
+    """A process's live counters (``/status.<role>``), for the supervisor's display and the log."""
+
+    t: float
+    role: str
+    values: dict
+
+
+@dataclass(frozen=True, slots=True)
 class Desired:
     """The mission's desired flat outputs at ``t`` (``/desired``)."""
 
@@ -136,7 +162,8 @@ class Event:
 
 MESSAGE_TYPES: dict[str, type] = {
     cls.__name__: cls
-    for cls in (State, ImuSample, MocapPose, PoseMeasurement, Desired, Estimate, Covariance, FixOutcome, Command, Event)
+    for cls in (State, ImuSample, MocapPose, PoseMeasurement, Image, Status, Desired, Estimate, Covariance, FixOutcome,
+                Command, Event)
 }
 
 
@@ -151,5 +178,7 @@ def from_dict(cls: type, d: dict):
         val = d[f.name]
         if isinstance(val, list):
             val = np.asarray(val, dtype=float)
+        elif isinstance(val, np.ndarray) and val.dtype != np.uint8:
+            val = val.astype(float)
         kwargs[f.name] = val
     return cls(**kwargs)

@@ -196,10 +196,14 @@ class FlightResult:
 
 def run_flight(cfg: DictConfig, out_dir: Path, record: bool | None = None) -> FlightResult:
     """Validate, build, fly and evaluate; writes config.yaml, flight.mcap, metrics.json into ``out_dir``."""
+    from vitlctl.runtime.realtime import RealtimeRuntimeConfig
+
     typed: VitlConfig = validate(cfg)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
+    if isinstance(typed.runtime, RealtimeRuntimeConfig):
+        return run_flight_realtime(typed, out_dir)
     flight = build_flight(typed)
     collector = Collector(("truth", "estimate", "desired", "command", "estimate_cov"))
     taps = [collector]
@@ -243,3 +247,59 @@ def run_flight(cfg: DictConfig, out_dir: Path, record: bool | None = None) -> Fl
     )
     (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
     return FlightResult(metrics, out_dir, counts)
+
+
+def run_flight_realtime(typed: VitlConfig, out_dir: Path, kill_instance_at: tuple[int, float] | None = None) -> FlightResult:
+    """The flight as OS processes on the wall clock; evaluated from its MCAP like any other run."""
+    from rich.console import Console
+
+    from vitlctl.records import read_topics
+    from vitlctl.runtime.realtime import Supervisor
+
+    build_flight(typed)  # every config error surfaces here, before a process starts
+    console = Console() if typed.runtime.show_status else None
+    wall0 = time.perf_counter()
+    info = Supervisor(typed, out_dir, console).run(kill_instance_at=kill_instance_at)
+    wall = time.perf_counter() - wall0
+    topics = read_topics(out_dir / "flight.mcap", ["truth", "estimate", "desired", "command", "estimate_cov", "fix", "dkf"])
+    missing = [k for k in ("truth", "estimate", "desired", "command") if k not in topics]
+    if missing:
+        from vitlctl.records.mcap_log import RecordingError
+
+        raise RecordingError(f"{out_dir / 'flight.mcap'}: the real-time flight logged no {', '.join(missing)}")
+    dt = typed.runtime.dt_s
+    hist = align(topics["truth"], topics["estimate"], topics["desired"], topics["command"], dt)
+    metrics = evaluate(hist)
+    if "estimate_cov" in topics:
+        metrics["consistency"] = consistency(topics["truth"], topics["estimate"], topics["estimate_cov"], dt)
+    fc = info["status"].get("fc", {})
+    est = fc.get("estimator", {})
+    if "consistency" in metrics:
+        metrics["consistency"].update({k: est[k] for k in ("rejected", "fixes_applied", "mode") if k in est})
+    timing = {"deadline_misses_200hz": fc.get("deadline_misses_200hz", 0)}
+    if "fix" in topics:
+        fx = topics["fix"]
+        arrivals = np.sort(fx["t_arrival"])
+        delay = fx["t_arrival"] - fx["t"]
+        timing.update({
+            "vision_rate_hz": float((len(arrivals) - 1) / (arrivals[-1] - arrivals[0])) if len(arrivals) > 1 else 0.0,
+            "delay_mean_s": float(np.mean(delay)),
+            "delay_p50_s": float(np.percentile(delay, 50)),
+            "delay_p95_s": float(np.percentile(delay, 95)),
+        })
+    inst = {k: v for k, v in info["status"].items() if k.startswith("instance-")}
+    timing["dropped"] = int(sum(v.get("dropped", 0) for v in inst.values()))
+    timing["no_fix"] = int(sum(v.get("no_fix", 0) for v in inst.values()))
+    timing["link_lost"] = int(info["status"].get("ground", {}).get("link_lost", 0))
+    metrics["timing"] = timing
+    metrics.update({
+        "duration_s": float(topics["truth"]["t"][-1]),
+        "wall_s": wall,
+        "real_time_factor": float(topics["truth"]["t"][-1]) / wall,
+        "stop_reason": info["stop_reason"],
+        "evaluated_s": float(hist.t[-1] - hist.t[0]),
+        "restarts": info["restarts"],
+        "events": [list(e) for e in info["events"]],
+    })
+    (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    return FlightResult(metrics, out_dir, {})

@@ -17,6 +17,7 @@ from omegaconf import MISSING
 
 from vitlctl.config.fields import fld
 from vitlctl.render.config import GaussianRendererConfig, MeshRendererConfig
+from vitlctl.runtime.realtime import RealtimeRuntimeConfig
 
 # --------------------------------------------------------------------------- vehicle
 
@@ -234,7 +235,7 @@ GROUP_SCHEMAS: dict[str, dict[str, type]] = {
     "vehicle": {"quadrotor": VehicleConfig},
     "controller": {"geometric": GeometricControllerConfig},
     "estimator": {"truth": TruthEstimatorConfig, "mocap": MocapEstimatorConfig, "dkf": DkfEstimatorConfig},
-    "runtime": {"sim": SimRuntimeConfig},
+    "runtime": {"sim": SimRuntimeConfig, "realtime": RealtimeRuntimeConfig},
     "perception": {"oracle": OraclePerceptionConfig},
     "scheduling": {"grid": GridSchedulingConfig},
     "renderer": {"mesh": MeshRendererConfig, "gaussian": GaussianRendererConfig},

@@ -20,9 +20,18 @@ from typing import Any
 import foxglove
 import numpy as np
 import orjson
-from foxglove.channels import FrameTransformsChannel, PoseInFrameChannel
+from foxglove.channels import CompressedImageChannel, FrameTransformsChannel, PoseInFrameChannel
 from foxglove.mcap import MCAPCompression, MCAPWriteOptions
-from foxglove.messages import FrameTransform, FrameTransforms, Pose, PoseInFrame, Quaternion, Timestamp, Vector3
+from foxglove.messages import (
+    CompressedImage,
+    FrameTransform,
+    FrameTransforms,
+    Pose,
+    PoseInFrame,
+    Quaternion,
+    Timestamp,
+    Vector3,
+)
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.records import Channel, Message, Schema
@@ -89,6 +98,7 @@ class McapWriter:
         self.counts: dict[str, int] = {}
         self._pose_ch: dict[str, PoseInFrameChannel] = {}
         self._tf_ch = FrameTransformsChannel("/tf", context=self._ctx) if self._viz_period else None
+        self._img_ch = None
 
     def add_channel(self, topic: str, type_name: str, schema: bytes) -> None:
         sch = foxglove.Schema(name=f"vitlctl.{type_name}", encoding="jsonschema", data=schema)
@@ -121,10 +131,64 @@ class McapWriter:
                             translation=pos, rotation=rot)
         self._tf_ch.log(FrameTransforms(transforms=[tf]), log_time=log_ns)
 
+    def write_image(self, log_ns: int, t: float, jpeg: bytes) -> None:
+        """A rendered frame as Foxglove ``CompressedImage`` on ``/camera/compressed``."""
+        if self._img_ch is None:
+            self._img_ch = CompressedImageChannel("/camera/compressed", context=self._ctx)
+        self._img_ch.log(CompressedImage(timestamp=_fox_time(t), frame_id="camera", data=jpeg, format="jpeg"),
+                         log_time=log_ns)
+        self.counts["camera/compressed"] = self.counts.get("camera/compressed", 0) + 1
+
     def close(self) -> None:
-        for ch in [*self._channels.values(), *self._pose_ch.values(), *([self._tf_ch] if self._tf_ch else [])]:
+        extra = [self._tf_ch] if self._tf_ch else []
+        if self._img_ch is not None:
+            extra.append(self._img_ch)
+        for ch in [*self._channels.values(), *self._pose_ch.values(), *extra]:
             ch.close()
         self._writer.close()
+
+
+class McapWriterTap:
+    """In-process bus tap over ``McapWriter`` (the real-time recorder process uses it).
+
+    Images are logged as JPEG ``CompressedImage`` every ``image_every``-th
+    frame, with their metadata (capture time, frame, instance, render pose) as
+    JSON on their own topic.
+    """
+
+    def __init__(self, path: str | Path, viz_rate_hz: float = 50.0, image_every: int = 5):
+        self.writer = McapWriter(path, viz_rate_hz)
+        self.image_every = max(1, int(image_every))
+        self._known: set[str] = set()
+        self._images = 0
+
+    def __call__(self, topic: str, msg: Any, t_arrival: float) -> None:
+        cls = type(msg)
+        name = cls.__name__
+        if topic not in self._known:
+            self._known.add(topic)
+            schema = json_schema(cls)
+            if name == "Image":
+                schema["properties"].pop("pixels", None)
+                schema["required"].remove("pixels")
+            self.writer.add_channel(topic, name, orjson.dumps(schema))
+        log_ns = max(0, int(t_arrival * _NS))  # MCAP times are unsigned: anything before t = 0 is logged at 0
+        if name == "Image":
+            meta = {f.name: getattr(msg, f.name) for f in dataclasses.fields(msg) if f.name != "pixels"}
+            self.writer.write(topic, log_ns, orjson.dumps(meta, option=_JSON_OPTS))
+            if self._images % self.image_every == 0:
+                import cv2
+
+                ok, jpg = cv2.imencode(".jpg", cv2.cvtColor(msg.pixels, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 85])
+                if ok:
+                    self.writer.write_image(log_ns, float(msg.t), jpg.tobytes())
+            self._images += 1
+            return
+        self.writer.write(topic, log_ns, orjson.dumps(msg, option=_JSON_OPTS))
+
+    def close(self) -> dict[str, int]:
+        self.writer.close()
+        return self.writer.counts
 
 
 # A batch is a byte string of frames: header (channel id, log ns, payload
@@ -132,6 +196,8 @@ class McapWriter:
 # JSON [channel id, topic, type name, schema].
 _HEADER = struct.Struct("<HqI")
 _ANNOUNCE = 0xFFFF
+_JPEG = 0xFFFE  # payload: float64 capture time + JPEG bytes (a rendered frame for /camera/compressed)
+_T = struct.Struct("<d")
 BATCH = 512
 
 
@@ -166,6 +232,8 @@ def _writer_main(path: str, viz_rate_hz: float, conn, flight_end) -> None:
                     num, topic, type_name, schema = orjson.loads(payload)
                     topics[num] = topic
                     writer.add_channel(topic, type_name, schema.encode())
+                elif cid == _JPEG:
+                    writer.write_image(log_ns, _T.unpack_from(payload)[0], payload[_T.size :])
                 else:
                     writer.write(topics[cid], log_ns, payload)
     finally:
@@ -187,8 +255,11 @@ class McapRecorder:
     with ``RecordingError`` rather than fly on unrecorded.
     """
 
-    def __init__(self, path: str | Path, topic_types: dict[str, str] | None = None, viz_rate_hz: float = 50.0):
+    def __init__(self, path: str | Path, topic_types: dict[str, str] | None = None, viz_rate_hz: float = 50.0,
+                 image_every: int = 5):
         self.path = Path(path)
+        self.image_every = max(1, int(image_every))
+        self._images = 0
         ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context("spawn")
         self._conn, child = ctx.Pipe()
         forked = ctx.get_start_method() == "fork"
@@ -207,14 +278,32 @@ class McapRecorder:
 
     def __call__(self, topic: str, msg: Any, t_arrival: float) -> None:
         cid = self._ids.get(topic)
+        is_image = type(msg).__name__ == "Image"
         if cid is None:
             cid = self._ids[topic] = len(self._ids)
             cls = type(msg)
-            info = orjson.dumps([cid, topic, cls.__name__, orjson.dumps(json_schema(cls)).decode()])
+            schema = json_schema(cls)
+            if is_image:
+                schema["properties"].pop("pixels")
+                schema["required"].remove("pixels")
+            info = orjson.dumps([cid, topic, cls.__name__, orjson.dumps(schema).decode()])
             self._frames += (_HEADER.pack(_ANNOUNCE, 0, len(info)), info)
-        data = orjson.dumps(msg, option=_JSON_OPTS)
+        log_ns = max(0, int(t_arrival * _NS))
         frames = self._frames
-        frames.append(_HEADER.pack(cid, int(t_arrival * _NS), len(data)))
+        if is_image:
+            data = orjson.dumps({f.name: getattr(msg, f.name) for f in dataclasses.fields(msg) if f.name != "pixels"},
+                                option=_JSON_OPTS)
+            if self._images % self.image_every == 0:
+                import cv2
+
+                ok, jpg = cv2.imencode(".jpg", cv2.cvtColor(msg.pixels, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 85])
+                if ok:
+                    payload = _T.pack(float(msg.t)) + jpg.tobytes()
+                    frames += (_HEADER.pack(_JPEG, log_ns, len(payload)), payload)
+            self._images += 1
+        else:
+            data = orjson.dumps(msg, option=_JSON_OPTS)
+        frames.append(_HEADER.pack(cid, log_ns, len(data)))
         frames.append(data)
         if len(frames) >= 2 * BATCH:
             self._send()

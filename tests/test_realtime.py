@@ -1,0 +1,221 @@
+"""Real time: scheduling, transport, link emulation, and a flight of separate processes."""
+
+import json
+import math
+import subprocess
+
+import numpy as np
+import pytest
+import zmq
+
+from vitlctl import messages
+from vitlctl.config import compose, validate
+from vitlctl.core.scheduling import GridScheduler
+from vitlctl.transport import (
+    LinkEmulator,
+    LinkModel,
+    Publisher,
+    Subscriber,
+    TransportError,
+    decode,
+    encode,
+    is_loopback,
+    secure,
+)
+
+
+def test_grid_keeps_the_commanded_rate_with_jittery_service():
+    """Two hours at 8.5 Hz from 3 instances whose service time wanders 0.27 +- 0.015 s and sags: no drift, few drops."""
+    rng = np.random.default_rng(0)
+    sched = GridScheduler(8.5, 3)
+    results = []
+    t = 0.0
+    while t < 7200.0:
+        t += 0.005
+        for j, k, tg in sched.due(t):
+            service = 0.27 + 0.015 * rng.standard_normal() + 0.02 * math.sin(t / 600.0)  # slow thermal sag
+            done = sched.offer(k, tg + 0.075, service)
+            if done is not None:
+                results.append((tg, done))
+    tg = np.array([r[0] for r in results])
+    done = np.array([r[1] for r in results])
+    # rate over each 10-minute block stays at the commanded rate less the drops, with no trend
+    blocks = [np.sum((tg >= a) & (tg < a + 600)) / 600.0 for a in range(0, 7200, 600)]
+    assert all(abs(b - 8.5) < 0.05 for b in blocks), blocks
+    assert abs(np.polyfit(np.arange(len(blocks)), blocks, 1)[0]) < 1e-3
+    # delay does not grow: last hour vs first hour
+    delay = done - tg
+    assert abs(delay[tg > 3600].mean() - delay[tg < 3600].mean()) < 0.01
+    assert sched.dropped / (sched.taken + sched.dropped) < 0.01
+
+
+def test_busy_instance_drops_and_counts():
+    sched = GridScheduler(10.0, 2)
+    frames = sched.due(0.35)  # frames at 0.0 .. 0.3
+    assert [(j, k) for j, k, _ in frames] == [(0, 0), (1, 1), (2, 0), (3, 1)]
+    assert sched.offer(0, 0.0, 0.25) == pytest.approx(0.25)
+    assert sched.offer(1, 0.1, 0.05) == pytest.approx(0.15)
+    assert sched.offer(0, 0.2, 0.25) is None  # instance 0 is busy until 0.25
+    assert sched.offer(1, 0.3, 0.05) == pytest.approx(0.35)
+    assert (sched.taken, sched.dropped, sched.dropped_by_instance) == (3, 1, [1, 0])
+
+
+def all_messages():
+    rng = np.random.default_rng(1)
+    r = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    v = lambda: rng.normal(size=3)  # noqa: E731
+    return [
+        messages.State(0.5, v(), v(), r, v(), rng.normal(size=4), v(), True),
+        messages.ImuSample(0.5, v(), v()),
+        messages.MocapPose(0.5, v(), r),
+        messages.PoseMeasurement(0.1, v(), r, np.eye(6), "oracle", 1),
+        messages.Image(0.2, 7, 1, rng.integers(0, 255, size=(48, 64, 3), dtype=np.uint8), v(), r),
+        messages.Status(0.5, "fc", {"fixes": 3, "phase": "leg1"}),
+        messages.Desired(0.5, v(), v(), v(), v(), v(), v(), "hover"),
+        messages.Estimate(0.5, v(), v(), r, v(), v(), rng.normal(size=15)),
+        messages.Covariance(0.5, np.eye(15)),
+        messages.FixOutcome(0.1, 0.6, "rejected", "gate", float("nan"), 0),
+        messages.Command(0.5, 19.0, v(), rng.normal(size=4), r, True),
+        messages.Event(0.5, "restart", "instance-1"),
+    ]
+
+
+def same(a, b):
+    for f in messages.field_names(type(a)):
+        x, y = getattr(a, f), getattr(b, f)
+        if isinstance(x, np.ndarray):
+            assert x.dtype == y.dtype and np.array_equal(x, y), f
+        elif isinstance(x, float) and math.isnan(x):
+            assert math.isnan(y), f
+        else:
+            assert x == y, f
+
+
+def test_codec_round_trips_every_message_type():
+    msgs = all_messages()
+    assert {type(m).__name__ for m in msgs} == set(messages.MESSAGE_TYPES)
+    for m in msgs:
+        topic, back = decode(encode("x", m))
+        assert topic == "x" and type(back) is type(m)
+        same(m, back)
+
+
+@pytest.mark.parametrize(
+    "frames,needle",
+    [
+        ([b"t", b"Nope\0{}"], "unknown message type"),
+        ([b"t", b"ImuSample\0{not json"], "malformed message"),
+        ([b"t", b"ImuSample\0{\"t\": 1.0}"], "malformed message"),
+        ([b"t", b'{"_type": "Image", "shape": [4, 4, 3]}', b"\0" * 10], "image payload has 10 bytes"),
+    ],
+)
+def test_malformed_messages_are_one_line_errors(frames, needle):
+    with pytest.raises(TransportError) as info:
+        decode(frames)
+    assert needle in str(info.value) and "\n" not in str(info.value)
+
+
+def test_transport_round_trip_over_zeromq(tmp_path):
+    ctx = zmq.Context()
+    ep = f"ipc://{tmp_path}/rt.sock"
+    pub = Publisher(ctx, ep)
+    sub = Subscriber(ctx, [ep], [""])
+    import time
+
+    time.sleep(0.2)  # PUB/SUB join
+    msgs = all_messages()
+    for m in msgs:
+        pub.send(type(m).__name__, m)
+    pub.sock.send_multipart([b"junk", b"\xff\xfe"])
+    got = []
+    for _ in range(len(msgs) + 1):
+        m = sub.recv(timeout_ms=1000)
+        if m is not None:
+            got.append(m)
+    assert [t for t, _ in got] == [type(m).__name__ for m in msgs]
+    for (_, b), a in zip(got, msgs):
+        same(a, b)
+    assert sub.malformed == 1
+    ctx.destroy(linger=0)
+
+
+def test_link_emulator_has_the_configured_statistics():
+    model = LinkModel(latency_s=0.075, jitter_s=0.01, loss=0.05)
+    link = LinkEmulator(model, np.random.default_rng(2))
+    n = 20000
+    for i in range(n):
+        link.push(i * 0.01, "image.0", i)
+    out = []
+    t = 0.0
+    while link.depth:
+        t += 0.001
+        out += [(t, m) for _, m in link.due(t)]
+    delays = np.array([t - m * 0.01 for t, m in out])
+    assert abs(link.lost / n - 0.05) < 0.006
+    assert abs(delays.mean() - 0.075) < 0.001 and abs(delays.std() - 0.01) < 0.001
+    assert link.sent + link.lost == n
+
+
+def test_non_loopback_needs_curve_keys():
+    assert is_loopback("tcp://127.0.0.1:5600") and is_loopback("ipc:///tmp/x") and not is_loopback("tcp://10.0.0.2:1")
+    ctx = zmq.Context()
+    s = ctx.socket(zmq.PUB)
+    with pytest.raises(TransportError, match="not loopback, so CURVE keys are required"):
+        secure(s, "tcp://10.0.0.2:5600", None, server=True)
+    s.close()
+    ctx.term()
+
+
+def free_base_port():
+    """A base port whose slots (base .. base + 20) are all free on 127.0.0.1."""
+    import random
+    import socket
+
+    for _ in range(100):
+        base = random.randrange(20000, 30000, 32)
+        try:
+            socks = []
+            for port in range(base, base + 21):
+                s = socket.socket()
+                socks.append(s)
+                s.bind(("127.0.0.1", port))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError("no free port range")
+
+
+def vitlctl_children():
+    out = subprocess.run(["pgrep", "-f", "multiprocessing.spawn"], capture_output=True, text=True).stdout.split()
+    mine = []
+    for pid in out:
+        try:
+            cmd = open(f"/proc/{pid}/environ", "rb").read()
+        except OSError:
+            continue
+        if b"VITLCTL_TEST_MARK=realtime" in cmd:
+            mine.append(pid)
+    return mine
+
+
+def test_realtime_flight_survives_a_killed_instance_and_leaves_nothing_behind(tmp_path, monkeypatch):
+    from vitlctl.pipeline import run_flight_realtime
+
+    monkeypatch.setenv("VITLCTL_TEST_MARK", "realtime")
+    cfg = compose(["+mission=hover", "mission.hover_s=4", "runtime=realtime", "runtime.show_status=false",
+                   f"runtime.base_port={free_base_port()}"])
+    typed = validate(cfg)
+    result = run_flight_realtime(typed, tmp_path, kill_instance_at=(1, 6.0))
+    m = result.metrics
+    assert m["stop_reason"] == "mission_complete"
+    assert m["restarts"] == {"instance-1": 1}
+    assert any(e[1] == "restart" for e in m["events"])
+    tm = m["timing"]
+    assert 4.0 < tm["vision_rate_hz"] < 5.2  # 5 Hz commanded, one instance was down for a while
+    assert 0.3 < tm["delay_mean_s"] < 0.8 and tm["delay_p95_s"] < 1.0
+    assert m["control"]["position"]["mae"] < 0.6  # robustness, not accuracy: the accuracy figures come from fly and bench
+    assert json.loads((tmp_path / "metrics.json").read_text())["timing"] == tm
+    assert vitlctl_children() == []
