@@ -63,3 +63,53 @@ def test_legs_follow_headings():
     ends = [seg.end for seg in traj.segments]
     assert np.allclose(ends[1], [1.0, 4.0, 1.5]) and np.allclose(ends[2], [4.0, 4.0, 1.5])
     assert np.allclose(ends[-1], [4.0, 4.0, 0.1])
+
+
+def test_land_after_finishes_the_move_then_lands_smoothly(outback):
+    from vitlctl.core.trajectory import land_after
+
+    cfg, traj = outback
+    leg1 = next(s for s in traj.segments if s.phase == "leg1")
+    t_req = leg1.t0 + 0.3 * leg1.duration_s
+    landed = land_after(traj, t_req, 0.3, 1.0, cfg.vehicle.gear_height_m)
+    assert [s.phase for s in landed.segments][-3:] == ["leg1", "hover", "land"]
+    end = landed.sample([landed.duration_s + 1.0])
+    assert np.allclose(end.pos[0], [leg1.end[0], leg1.end[1], cfg.vehicle.gear_height_m])
+    # identical up to the request, smooth through snap afterwards
+    t = np.linspace(0, t_req, 500)
+    assert np.allclose(traj.sample(t).pos, landed.sample(t).pos)
+    for seg in landed.segments[1:]:
+        a, b = landed.sample([seg.t0 - 1e-7]), landed.sample([seg.t0 + 1e-7])
+        assert np.abs(a.vel - b.vel).max() < 1e-4 and np.abs(a.snap - b.snap).max() < 1e-3
+    assert landed.duration_s < traj.duration_s - 30.0  # the return leg is dropped
+
+
+def test_land_request_in_flight(tmp_path):
+    from vitlctl.config import compose
+    from vitlctl.pipeline import FlightControl, run_flight
+
+    ctl = FlightControl()
+    requested = []
+
+    def tap(topic, msg, t):
+        if topic == "desired" and msg.phase == "leg1" and not requested:
+            requested.append(t)
+            ctl.land()
+
+    m = run_flight(compose(["+mission=outback", "estimator=truth", "run.record=false"]), tmp_path,
+                   extra_taps=(tap,), control=ctl).metrics
+    assert m["stop_reason"] == "mission_complete" and m["duration_s"] < 75.0  # the full mission takes ~100 s
+    assert m["control"]["position"]["mae"] < 0.01
+
+
+def test_pace_keeps_simulated_time_on_the_wall_clock(tmp_path):
+    import time
+
+    from vitlctl.config import compose
+    from vitlctl.pipeline import run_flight
+
+    t0 = time.monotonic()
+    m = run_flight(compose(["+mission=hover", "mission.hover_s=0", "mission.idle_s=0.5", "runtime.pace=4",
+                            "run.record=false", "estimator=truth"]), tmp_path).metrics
+    wall = time.monotonic() - t0
+    assert wall > m["duration_s"] / 4 * 0.95

@@ -120,7 +120,7 @@ def build_flight(cfg: VitlConfig) -> Flight:
         yaw_rad=trajectory.yaw_rad,
         seed=cfg.seed,
     )
-    mission = MissionNode(cfg.mission, trajectory, dt)
+    mission = MissionNode(cfg.mission, trajectory, dt, vehicle.gear_height)
     built: dict[str, Node] = dict(hardware.nodes())
     built["mission"] = mission
     camera = Camera.from_config(cfg.renderer.camera)
@@ -156,9 +156,27 @@ class Collector:
         return out
 
 
-def stop_when(flight: Flight):
+class FlightControl:
+    """Operator requests into a running flight (the GUI's Land and Abort), read by the flight's own loop."""
+
+    def __init__(self):
+        self.abort_requested = False
+        self.flight: Flight | None = None
+
+    def land(self) -> None:
+        if self.flight is not None:
+            self.flight.mission.request_land()
+
+    def abort(self) -> None:
+        self.abort_requested = True
+
+
+def stop_when(flight: Flight, control: FlightControl | None = None):
     """Stop predicates, first one to fire names the reason."""
     plant = flight.nodes[0]
+
+    def aborted(t: float) -> str | None:
+        return "aborted" if control is not None and control.abort_requested else None
 
     def mission_complete(t: float) -> str | None:
         return "mission_complete" if flight.mission.complete(t) else None
@@ -175,7 +193,7 @@ def stop_when(flight: Flight):
             return "diverged"
         return None
 
-    checks = (mission_complete, diverged)
+    checks = (mission_complete, diverged, aborted)
 
     def stop(t: float) -> str | None:
         for c in checks:
@@ -194,7 +212,8 @@ class FlightResult:
     topic_counts: dict[str, int] = field(default_factory=dict)
 
 
-def run_flight(cfg: DictConfig, out_dir: Path, record: bool | None = None) -> FlightResult:
+def run_flight(cfg: DictConfig, out_dir: Path, record: bool | None = None, extra_taps: tuple = (),
+               control: FlightControl | None = None) -> FlightResult:
     """Validate, build, fly and evaluate; writes config.yaml, flight.mcap, metrics.json into ``out_dir``."""
     from vitlctl.runtime.realtime import RealtimeRuntimeConfig
 
@@ -205,15 +224,17 @@ def run_flight(cfg: DictConfig, out_dir: Path, record: bool | None = None) -> Fl
     if isinstance(typed.runtime, RealtimeRuntimeConfig):
         return run_flight_realtime(typed, out_dir)
     flight = build_flight(typed)
+    if control is not None:
+        control.flight = flight
     collector = Collector(("truth", "estimate", "desired", "command", "estimate_cov"))
-    taps = [collector]
+    taps = [collector, *extra_taps]
     recorder = None
     if typed.run.record if record is None else record:
         recorder = McapRecorder(out_dir / "flight.mcap", flight.graph.topics, viz_rate_hz=typed.run.viz_rate_hz)
         taps.append(recorder)
     wall0 = time.perf_counter()
     try:
-        outcome = flight.runtime.run(flight.nodes, stop_when(flight), taps)
+        outcome = flight.runtime.run(flight.nodes, stop_when(flight, control), taps)
     finally:
         counts = recorder.close() if recorder is not None else {}
     wall = time.perf_counter() - wall0

@@ -190,6 +190,8 @@ class SimRuntimeConfig:
     dt_s: float = fld(0.005, "base tick: IMU, Vicon and control period", unit="s", gt=0, le=0.1)
     plant_substeps: int = fld(1, "integration steps of the plant per tick", ge=1)
     max_duration_s: float = fld(1800.0, "stop the run after this much simulated time at the latest", unit="s", gt=0)
+    pace: float = fld(0.0, "0: as fast as possible; 1: paced to the wall clock (watching in the GUI); 2: twice as fast",
+                      ge=0)
 
 
 # --------------------------------------------------------------------------- ship and run

@@ -125,6 +125,27 @@ class Trajectory:
                     for s in self.segments if s.duration_s > 0), default=0.0)
 
 
+def land_after(traj: Trajectory, t: float, climb_speed_mps: float, accel_limit_mps2: float, ground_z_m: float,
+               hover_s: float = 1.0) -> Trajectory:
+    """The trajectory up to the end of the segment active at ``t``, then a hover and a landing there.
+
+    What a "land now" request flies: the current move finishes (so the
+    desired path stays smooth through snap), the rest of the mission is dropped.
+    """
+    idx = int(traj.segment_index(np.array([t]))[0])
+    if idx >= len(traj.segments) or traj.segments[idx].phase in ("land",):
+        return traj
+    keep = list(traj.segments[: idx + 1])
+    here = keep[-1].end
+    t1 = keep[-1].t1
+    if hover_s > 0:
+        keep.append(Segment("hover", t1, float(hover_s), here, here))
+        t1 += hover_s
+    down = (here[0], here[1], ground_z_m)
+    keep.append(Segment("land", t1, move_duration(here[2] - ground_z_m, climb_speed_mps, accel_limit_mps2), here, down))
+    return Trajectory(tuple(keep), traj.yaw_rad)
+
+
 def move_duration(distance_m: float, peak_speed_mps: float, peak_accel_mps2: float) -> float:
     """Shortest smootherstep duration [s] that respects both limits."""
     if distance_m <= 0.0:

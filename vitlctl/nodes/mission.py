@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from vitlctl.config.schema import MissionConfig
-from vitlctl.core.trajectory import Leg, Trajectory, plan_mission
+from vitlctl.core.trajectory import Leg, Trajectory, land_after, plan_mission
 from vitlctl.messages import Desired, Event
 from vitlctl.nodes.base import Bus, Node
 
@@ -32,18 +32,32 @@ class MissionNode(Node):
     name = "mission"
     publishes = ("desired", "events")
 
-    def __init__(self, cfg: MissionConfig, trajectory: Trajectory, period_s: float):
+    def __init__(self, cfg: MissionConfig, trajectory: Trajectory, period_s: float, gear_height_m: float = 0.0):
         self.cfg = cfg
-        self.trajectory = trajectory
         self.period_s = period_s
-        self.end_s = trajectory.duration_s + cfg.settle_s
-        n = int(np.ceil(self.end_s / period_s)) + 2
-        self._grid = trajectory.sample(np.arange(n) * period_s)
-        self._names = trajectory.phase_names()
+        self.gear_height_m = gear_height_m
         self._b1 = np.array([np.cos(trajectory.yaw_rad), np.sin(trajectory.yaw_rad), 0.0])
+        self._use(trajectory)
         self.phase = self._names[0]
+        self._land_requested = False
+
+    def _use(self, trajectory: Trajectory) -> None:
+        self.trajectory = trajectory
+        self.end_s = trajectory.duration_s + self.cfg.settle_s
+        n = int(np.ceil(self.end_s / self.period_s)) + 2
+        self._grid = trajectory.sample(np.arange(n) * self.period_s)
+        self._names = trajectory.phase_names()
+
+    def request_land(self) -> None:
+        """Finish the current move, hover, land there (thread-safe: a flag read on the next tick)."""
+        self._land_requested = True
 
     def tick(self, t: float, bus: Bus) -> None:
+        if self._land_requested:
+            self._land_requested = False
+            self._use(land_after(self.trajectory, t, self.cfg.climb_speed_mps, self.cfg.accel_limit_mps2,
+                                 self.gear_height_m))
+            bus.publish("events", Event(t, "land_requested", f"landing after {self.phase}"))
         k = min(int(round(t / self.period_s)), len(self._grid.t) - 1)
         g = self._grid
         if abs(g.t[k] - t) > 1e-9:

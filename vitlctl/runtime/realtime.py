@@ -448,7 +448,7 @@ def run_fc(spec: ProcessSpec) -> None:
     vehicle = Quadrotor(cfg.vehicle)
     camera = Camera.from_config(cfg.renderer.camera)
     traj = plan(cfg.mission, vehicle.gear_height)
-    mission = MissionNode(cfg.mission, traj, rt.dt_s)
+    mission = MissionNode(cfg.mission, traj, rt.dt_s, vehicle.gear_height)
     estimator = build(cfg.estimator, vehicle=vehicle, ship=ship_pose(cfg), period_s=rt.dt_s, camera=camera)
     controller = build(cfg.controller, vehicle=vehicle)
     nodes = [mission, estimator, controller]

@@ -10,6 +10,7 @@ published without delay is delivered at once; one published with
 from __future__ import annotations
 
 import heapq
+import time
 from collections import defaultdict
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -84,8 +85,14 @@ class SimRuntime:
         max_ticks = int(self.cfg.max_duration_s / dt)
         k = 0
         reason = "max_duration"
+        pace = float(getattr(self.cfg, "pace", 0.0))
+        wall0 = time.monotonic()
         while k <= max_ticks:
             t = k * dt
+            if pace > 0.0 and k % 10 == 0:  # keep simulated time at `pace` x the wall clock (for watching)
+                ahead = t / pace - (time.monotonic() - wall0)
+                if ahead > 0:
+                    time.sleep(ahead)
             bus.now = t
             bus.flush(t)
             for n, m in every:
