@@ -153,38 +153,39 @@ def geometric_control(x, v, rot, om, xd, vd, ad, jd, sd, b1d, b1d1, b1d2, gains,
 
 
 @njit(cache=True)
+def _collective_range(dm, alloc_inv, t_min, t_max):
+    """Collective thrusts f' for which every rotor stays in [t_min, t_max] given the moment part ``dm``.
+
+    Rotor i gets ``a_i f' + dm_i`` with ``a_i = alloc_inv[i, 0] > 0``.  Returns (lo, hi); empty if lo > hi.
+    """
+    lo = -1e300
+    hi = 1e300
+    for i in range(4):
+        a_i = alloc_inv[i, 0]
+        lo = max(lo, (t_min - dm[i]) / a_i)
+        hi = min(hi, (t_max - dm[i]) / a_i)
+    return lo, hi
+
+
+@njit(cache=True)
 def mix(f, m, alloc_inv, t_min, t_max):
     """Rotor thrusts [N] for a thrust/moment request, attitude first (see module doc).
 
     ``alloc_inv`` is the inverse of ``dynamics.allocation_matrix``.  Returns
     ``(thrusts, f_achieved, m_achieved_scale)``.
     """
-    # Split into the collective part (equal on all rotors for a symmetric frame)
-    # and the moment part.
-    base = alloc_inv[:, 0] * f
+    # Split into the collective part (equal on all rotors for a symmetric frame) and the moment part.
     dm = np.ascontiguousarray(alloc_inv[:, 1:]) @ m
-    lo = -1e300
-    hi = 1e300
-    for i in range(4):
-        # t_min <= base_i * s + dm_i <= t_max with base_i = a_i * f'; write in f'.
-        a_i = alloc_inv[i, 0]
-        lo = max(lo, (t_min - dm[i]) / a_i)
-        hi = min(hi, (t_max - dm[i]) / a_i)
+    lo, hi = _collective_range(dm, alloc_inv, t_min, t_max)
     scale = 1.0
     if lo <= hi:
         f_new = min(max(f, lo), hi)
     else:
-        # The moment alone needs more spread than the rotors have: scale it.
+        # The moment alone needs more spread than the rotors have: scale it, keeping its direction.
         spread = dm.max() - dm.min()
-        avail = (t_max - t_min) * 1.0
-        scale = avail / spread if spread > 0.0 else 0.0
+        scale = (t_max - t_min) / spread if spread > 0.0 else 0.0
         dm = dm * scale
-        lo = -1e300
-        hi = 1e300
-        for i in range(4):
-            a_i = alloc_inv[i, 0]
-            lo = max(lo, (t_min - dm[i]) / a_i)
-            hi = min(hi, (t_max - dm[i]) / a_i)
+        lo, hi = _collective_range(dm, alloc_inv, t_min, t_max)
         f_new = min(max(f, lo), hi) if lo <= hi else 0.5 * (lo + hi)
     thrusts = alloc_inv[:, 0] * f_new + dm
     for i in range(4):
