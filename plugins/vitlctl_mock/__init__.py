@@ -43,6 +43,8 @@ class ImuConfig:
     """IMU error model (VN-100 class, see module doc)."""
 
     rate_hz: float = fld(200.0, "sample rate", unit="Hz", gt=0)
+    latency_s: float = fld(0.0, "sample-to-delivery latency (the VN-100 over a UART is well under one period)", unit="s",
+                           ge=0)
     gyro_noise_density: float = fld(6.1e-5, "gyro white-noise density", unit="rad/s/sqrt(Hz)", ge=0)
     accel_noise_density: float = fld(1.37e-3, "accelerometer white-noise density", unit="m/s^2/sqrt(Hz)", ge=0)
     gyro_bias_walk: float = fld(1e-5, "gyro bias random-walk density", unit="rad/s^2/sqrt(Hz)", ge=0)
@@ -135,6 +137,7 @@ class ImuNode(Node):
 
     def __init__(self, cfg: ImuConfig, dt_s: float, rng: np.random.Generator):
         self.period_s = _period(cfg.rate_hz, dt_s, "imu")
+        self.latency_s = cfg.latency_s
         noise = sensors.ImuNoise(cfg.gyro_noise_density, cfg.accel_noise_density, cfg.gyro_bias_walk, cfg.accel_bias_walk)
         self.sg, self.sa, self.sbg, self.sba = noise.per_sample(cfg.rate_hz)
         self.rng = rng
@@ -153,7 +156,7 @@ class ImuNode(Node):
             s.omega, s.specific_force, self.bias_gyro, self.bias_accel, self.rng.standard_normal(12),
             self.sg, self.sa, self.sbg, self.sba,
         )
-        bus.publish("imu", ImuSample(s.t, gyro, accel))
+        bus.publish("imu", ImuSample(s.t, gyro, accel), delay_s=self.latency_s)
 
 
 class ViconNode(Node):
