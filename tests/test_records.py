@@ -129,7 +129,7 @@ def test_report_recomputes_the_table_and_writes_the_figures(short_run):
             assert np.isclose(result["metrics"][part][q]["mae"], short_run.metrics[part][q]["mae"], rtol=1e-9)
     names = {Path(p).name for p in result["figures"]}
     assert {"position.png", "velocity.png", "attitude.png", "trajectory_3d.png", "trajectory_views.png",
-            "vision_timing.png"} <= names
+            "vision_timing.png", "consistency.png"} <= names
     for p in result["figures"]:
         assert Path(p).stat().st_size > 20_000  # real plots, not empty canvases
     assert 4.5 < result["timing"]["vision_rate_hz"] < 5.1

@@ -18,7 +18,7 @@ import numpy as np  # noqa: E402
 import yaml  # noqa: E402
 
 from vitlctl.core import so3  # noqa: E402
-from vitlctl.evaluation import align, evaluate  # noqa: E402
+from vitlctl.evaluation import align, evaluate, nees_series  # noqa: E402
 from vitlctl.frames import camera_rotation_forward  # noqa: E402
 from vitlctl.records import read_topics  # noqa: E402
 
@@ -232,10 +232,12 @@ def consistency_figure(run: RunData, out: Path) -> list[Path]:
     a.plot(diag["t"], diag["nis"], ".", ms=3)
     a.set_ylabel("NIS")
     a.grid(alpha=0.3)
-    nees = run.topics.get("nees")
-    if nees is not None:
-        b.plot(nees["t"], nees["nees"], lw=0.8)
+    if "estimate_cov" in run.topics:
+        t_n, nees = nees_series(run.topics["truth"], run.topics["estimate"], run.topics["estimate_cov"], run.dt)
+        b.semilogy(t_n, nees, lw=0.8, label="NEES (pose + velocity, 9 dof)")
+        b.axhline(9.0, color="k", lw=0.8, ls="--", label="expected (9)")
         b.set_ylabel("NEES")
+        b.legend(fontsize=8)
     b.set_xlabel("t [s]")
     b.grid(alpha=0.3)
     fig.suptitle(f"Filter consistency ({run.name})")
