@@ -19,7 +19,7 @@ def test_outback_geometry(outback):
     s = traj.sample(np.linspace(0, traj.duration_s, 20001))
     assert np.isclose(s.pos[:, 2].max(), 1.0)
     assert np.isclose(s.pos[:, 0].min(), -7.5)  # 7.5 m aft and back
-    assert np.allclose(s.pos[-1], [0, 0, cfg.vehicle.gear_height_m])
+    assert np.allclose(s.pos[-1], [0, 0, cfg.vehicle.gear_height_m - cfg.mission.land_push_m])
     assert abs(s.pos[:, 1]).max() < 1e-12
     legs = [seg for seg in traj.segments if seg.phase.startswith("leg")]
     assert all(abs(seg.start[2] - 1.0) < 1e-12 and abs(seg.end[2] - 1.0) < 1e-12 for seg in legs)

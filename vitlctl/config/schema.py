@@ -80,6 +80,8 @@ class MissionConfig:
     idle_s: float = fld(3.0, "time on the deck before take-off (the estimator converges on its first fixes)", unit="s", ge=0)
     hover_s: float = fld(3.0, "hover after take-off (and after each leg unless the leg says otherwise)", unit="s", ge=0)
     settle_s: float = fld(1.0, "time on the deck after landing before the run ends", unit="s", ge=0)
+    land_push_m: float = fld(0.05, "the landing aims this far below the deck, so touchdown comes before disarming",
+                             unit="m", ge=0)
     legs: list[LegConfig] = field(default_factory=list)
 
 

@@ -199,8 +199,7 @@ def step(s, w_cmd, dt, scalars, inertia, inertia_inv, pos, spin, f_ext, ground_z
     """One step with unilateral ground contact at height ``ground_z`` (of the deck).
 
     The contact is active only while the rotors cannot lift the vehicle: it
-    holds the gear on the ground, levels the airframe about its yaw and stops
-    sliding.  As soon as thrust exceeds weight the vehicle leaves the ground
+    holds the gear on the ground and stops sliding and rocking.  As soon as thrust exceeds weight the vehicle leaves the ground
     with the acceleration the free dynamics give - nothing sticks.
     Returns ``(new_state, on_ground)``.
     """
@@ -215,16 +214,15 @@ def step(s, w_cmd, dt, scalars, inertia, inertia_inv, pos, spin, f_ext, ground_z
         if out[5] < 0.0:
             out[5] = 0.0
         if lift <= 0.0:
-            # Resting: no sliding, no rocking; keep heading.
+            # Resting on the gear: no sliding, no rocking.  The attitude is left as
+            # it touched down (a snap to level would be a rotation no gyro sees).
             out[3] = 0.0
             out[4] = 0.0
             out[5] = 0.0
-            yaw = math.atan2(r[1, 0], r[0, 0])
-            out[6:15] = so3.from_rpy(0.0, 0.0, yaw).reshape(9)
             out[15] = 0.0
             out[16] = 0.0
             out[17] = 0.0
-            return out, True
+        return out, True  # in contact (resting, or touching while the rotors spin up or down)
     return out, False
 
 

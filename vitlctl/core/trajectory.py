@@ -126,7 +126,7 @@ class Trajectory:
 
 
 def land_after(traj: Trajectory, t: float, climb_speed_mps: float, accel_limit_mps2: float, ground_z_m: float,
-               hover_s: float = 1.0) -> Trajectory:
+               hover_s: float = 1.0, land_push_m: float = 0.0) -> Trajectory:
     """The trajectory up to the end of the segment active at ``t``, then a hover and a landing there.
 
     What a "land now" request flies: the current move finishes (so the
@@ -141,8 +141,8 @@ def land_after(traj: Trajectory, t: float, climb_speed_mps: float, accel_limit_m
     if hover_s > 0:
         keep.append(Segment("hover", t1, float(hover_s), here, here))
         t1 += hover_s
-    down = (here[0], here[1], ground_z_m)
-    keep.append(Segment("land", t1, move_duration(here[2] - ground_z_m, climb_speed_mps, accel_limit_mps2), here, down))
+    down = (here[0], here[1], ground_z_m - land_push_m)
+    keep.append(Segment("land", t1, move_duration(here[2] - down[2], climb_speed_mps, accel_limit_mps2), here, down))
     return Trajectory(tuple(keep), traj.yaw_rad)
 
 
@@ -175,11 +175,14 @@ def plan_mission(
     idle_s: float,
     hover_s: float,
     yaw_deg: float,
+    land_push_m: float = 0.0,
 ) -> Trajectory:
     """Idle on the deck, take off to ``altitude_m``, fly ``legs``, land where the last leg ends.
 
     ``ground_z_m`` is the CoM height when resting on the deck; ``altitude_m`` is
-    the CoM height of the cruise, both in S.
+    the CoM height of the cruise, both in S.  The landing aims ``land_push_m``
+    below the deck so the gear touches down while the controller still flies
+    (an estimate a few centimetres high would otherwise disarm in the air).
     """
     x0, y0 = float(start_xy_m[0]), float(start_xy_m[1])
     segs: list[Segment] = []
@@ -205,6 +208,6 @@ def plan_mission(
         here = nxt
         if leg.hover_s > 0:
             add("hover", here, here, leg.hover_s)
-    down = (here[0], here[1], ground_z_m)
-    add("land", here, down, move_duration(altitude_m - ground_z_m, climb_speed_mps, accel_limit_mps2))
+    down = (here[0], here[1], ground_z_m - land_push_m)
+    add("land", here, down, move_duration(altitude_m - down[2], climb_speed_mps, accel_limit_mps2))
     return Trajectory(tuple(segs), float(np.deg2rad(yaw_deg)))

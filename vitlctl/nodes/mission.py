@@ -23,6 +23,7 @@ def plan(cfg: MissionConfig, gear_height_m: float) -> Trajectory:
         idle_s=cfg.idle_s,
         hover_s=cfg.hover_s,
         yaw_deg=cfg.yaw_deg,
+        land_push_m=cfg.land_push_m,
     )
 
 
@@ -56,7 +57,7 @@ class MissionNode(Node):
         if self._land_requested:
             self._land_requested = False
             self._use(land_after(self.trajectory, t, self.cfg.climb_speed_mps, self.cfg.accel_limit_mps2,
-                                 self.gear_height_m))
+                                 self.gear_height_m, land_push_m=self.cfg.land_push_m))
             bus.publish("events", Event(t, "land_requested", f"landing after {self.phase}"))
         k = min(int(round(t / self.period_s)), len(self._grid.t) - 1)
         g = self._grid
