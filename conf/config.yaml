@@ -8,7 +8,7 @@ defaults:
   - estimator: dkf
   - runtime: sim
   - hardware: mock
-  - perception: oracle
+  - perception: tnnmo
   - scheduling: grid
   - renderer: mesh
   - _self_

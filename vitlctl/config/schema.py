@@ -16,6 +16,8 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 
 from vitlctl.config.fields import fld
+from vitlctl.gui.config import ViewerConfig
+from vitlctl.perception.config import TnnmoPerceptionConfig
 from vitlctl.render.config import GaussianRendererConfig, MeshRendererConfig
 from vitlctl.runtime.realtime import RealtimeRuntimeConfig
 
@@ -232,6 +234,13 @@ class VitlConfig:
     ship: ShipConfig = field(default_factory=ShipConfig)
     run: RunConfig = field(default_factory=RunConfig)
     seed: int = fld(0, "seed of every random generator in the run (each component derives its own stream)", ge=0)
+    gui: bool = fld(False, "open the web GUI (viser) beside the flight, paced to the wall clock unless runtime.pace is set")
+    viewer: ViewerConfig = field(default_factory=ViewerConfig)
+
+    def check(self) -> list[str]:
+        if self.gui and isinstance(self.runtime, RealtimeRuntimeConfig):
+            return ["gui: the GUI watches the simulated-time flight's stream; runtime=realtime is not supported yet"]
+        return []
 
 
 # Schemas that YAML options extend, by group.
@@ -240,7 +249,7 @@ GROUP_SCHEMAS: dict[str, dict[str, type]] = {
     "controller": {"geometric": GeometricControllerConfig},
     "estimator": {"truth": TruthEstimatorConfig, "mocap": MocapEstimatorConfig, "dkf": DkfEstimatorConfig},
     "runtime": {"sim": SimRuntimeConfig, "realtime": RealtimeRuntimeConfig},
-    "perception": {"oracle": OraclePerceptionConfig},
+    "perception": {"oracle": OraclePerceptionConfig, "tnnmo": TnnmoPerceptionConfig},
     "scheduling": {"grid": GridSchedulingConfig},
     "renderer": {"mesh": MeshRendererConfig, "gaussian": GaussianRendererConfig},
 }
@@ -268,6 +277,7 @@ __all__ = [
     "OraclePerceptionConfig",
     "ShipConfig",
     "RunConfig",
+    "ViewerConfig",
     "VitlConfig",
     "GROUP_SCHEMAS",
     "register",

@@ -13,31 +13,34 @@ from vitlctl.scene.camera import Camera
 from vitlctl.vehicle import Quadrotor
 
 
-class OraclePerception(Node):
-    """The true camera pose at capture plus estimator-like noise, delivered late.
+class GridPerception(Node):
+    """Shared timing of every perception node: grid-scheduled frames, link and inference delays, drops.
 
     Timing per frame: the frame is captured on the grid, reaches its instance
     after ``link_s`` (render + transport, with jitter), occupies the instance for
     ``inference_s`` (with jitter) and the fix is then delivered to the filter.
-    A frame whose instance is still busy is dropped and counted.
+    A frame whose instance is still busy is dropped and counted.  Subclasses
+    implement ``measure(state, t, instance)``: the fix of the frame captured at
+    ``t`` from the true state ``state``, or ``None`` (no fix: counted in
+    ``no_fix`` and announced on ``events``).  ``cfg`` needs ``link_s``,
+    ``link_jitter_s``, ``inference_s`` and ``inference_jitter_s``.
     """
 
     name = "perception"
     subscribes = ("truth",)
     publishes = ("fix", "events")
 
-    def __init__(self, cfg: OraclePerceptionConfig, *, scheduling: GridSchedulingConfig, vehicle: Quadrotor,
-                 camera: Camera, rng: np.random.Generator, period_s: float):
+    def __init__(self, cfg, *, scheduling: GridSchedulingConfig, camera: Camera, rng: np.random.Generator,
+                 period_s: float):
         self.cfg = cfg
         self.period_s = period_s
         self.sched = GridScheduler(scheduling.rate_hz, scheduling.instances, t0=scheduling.start_s)
         self.r_bc = camera.T_BC.R
         self.p_bc = camera.T_BC.p
-        self.reference = np.asarray(cfg.ship_reference_m, dtype=float)
-        self.sig_rot = np.deg2rad(cfg.attitude_sigma_deg)
         self.rng = rng
         self.truth: State | None = None
         self.delays: list[float] = []
+        self.no_fix = 0
 
     def on_message(self, topic: str, msg: State, t: float) -> None:
         self.truth = msg
@@ -56,6 +59,9 @@ class OraclePerception(Node):
             "dropped": int(self.sched.dropped),
         }
 
+    def measure(self, state: State, t: float, instance: int) -> PoseMeasurement | None:
+        raise NotImplementedError
+
     def tick(self, t: float, bus: Bus) -> None:
         s = self.truth
         if s is None:
@@ -68,12 +74,31 @@ class OraclePerception(Node):
             if done is None:
                 bus.publish("events", Event(t, "frame_dropped", f"frame {j}: instance {k} busy"))
                 continue
-            p_sc = s.x + s.R @ self.p_bc
-            r_sc = s.R @ self.r_bc
-            p, r, cov = sensors.oracle_fix_noise(
-                p_sc, r_sc, self.reference, cfg.depth_error_pct / 100.0, cfg.lateral_error_pct / 100.0,
-                self.sig_rot, self.rng,
-            )
+            fix = self.measure(s, t, k)
+            if fix is None:
+                self.no_fix += 1
+                bus.publish("events", Event(t, "no_fix", f"frame {j}: instance {k} gave no fix"))
+                continue
             delay = done - t
             self.delays.append(delay)
-            bus.publish("fix", PoseMeasurement(t, p, r, cov * cfg.reported_cov_scale, "oracle", k), delay_s=delay)
+            bus.publish("fix", fix, delay_s=delay)
+
+
+class OraclePerception(GridPerception):
+    """The true camera pose at capture plus estimator-like noise, delivered late (timing: ``GridPerception``)."""
+
+    def __init__(self, cfg: OraclePerceptionConfig, *, scheduling: GridSchedulingConfig, vehicle: Quadrotor,
+                 camera: Camera, rng: np.random.Generator, period_s: float):
+        super().__init__(cfg, scheduling=scheduling, camera=camera, rng=rng, period_s=period_s)
+        self.reference = np.asarray(cfg.ship_reference_m, dtype=float)
+        self.sig_rot = np.deg2rad(cfg.attitude_sigma_deg)
+
+    def measure(self, state: State, t: float, instance: int) -> PoseMeasurement:
+        cfg = self.cfg
+        p_sc = state.x + state.R @ self.p_bc
+        r_sc = state.R @ self.r_bc
+        p, r, cov = sensors.oracle_fix_noise(
+            p_sc, r_sc, self.reference, cfg.depth_error_pct / 100.0, cfg.lateral_error_pct / 100.0,
+            self.sig_rot, self.rng,
+        )
+        return PoseMeasurement(t, p, r, cov * cfg.reported_cov_scale, "oracle", instance)

@@ -415,12 +415,13 @@ def make_instance_estimator(cfg, instance: int):
     import torch
 
     torch.set_num_threads(cfg.runtime.torch_threads)
-    from vitlctl.config import build
+    from vitlctl.perception.node import estimator_from_config
+    from vitlctl.scene.camera import Camera
 
-    est = build(pc, mode="estimator")
+    est = estimator_from_config(pc, Camera.from_config(cfg.renderer.camera))
 
     def learned(img):
-        fix = est.estimate(img.pixels, img.t)
+        fix = est.estimate(img.pixels, img.t, instance)
         if fix is None:
             return None
         return fix.p, fix.R, fix.cov, fix.source

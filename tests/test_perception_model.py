@@ -1,0 +1,111 @@
+"""The TNN-MO network and its training loop: shapes, loss decrease on a fixed batch, exact resume."""
+
+import numpy as np
+import pytest
+import torch
+
+from vitlctl.perception.data import TRAIN_ENVELOPE, CacheSpec, build_cache, downsample
+from vitlctl.perception.model import PAPER_SIZE, ResNet, Tnnmo, TnnmoModelConfig, sine_position_encoding
+from vitlctl.perception.train import TrainConfig, loss_terms, make_batch, train
+
+TINY = TnnmoModelConfig(backbone_depth=18, width=0.125, input_downsample=4, d_model=32, n_heads=2, encoder_layers=1,
+                        decoder_layers=1, ffn_dim=64, refine_channels=16, refine_hidden=32)
+
+
+@pytest.fixture(scope="module")
+def tiny_cache(tmp_path_factory):
+    root = tmp_path_factory.mktemp("cache")
+    return build_cache(CacheSpec(n=6, seed=77, factor=4, envelope=TRAIN_ENVELOPE), root=root, workers=1)
+
+
+def test_output_shapes_for_a_full_frame():
+    torch.manual_seed(0)
+    m = Tnnmo(TINY).eval()
+    with torch.no_grad():
+        out = m(torch.rand(2, 3, 480, 640) * 255)
+    assert out["presence_logit"].shape == (2, 7)
+    assert out["kp_coarse"].shape == out["kp"].shape == (2, 6, 32, 2)
+    assert out["vis_logit"].shape == out["log_sigma"].shape == (2, 6, 32)
+    assert len(out["kp_stages"]) == TINY.refine_stages
+    assert m.input_size == (120, 160)
+
+
+@pytest.mark.parametrize("depth,channels", [(18, 32), (34, 32), (50, 128)])
+def test_resnet_depths_and_strides(depth, channels):
+    net = ResNet(depth, width=0.5 if depth < 50 else 0.5, stem_stride=4)
+    feats = net(torch.zeros(1, 3, 64, 96))
+    assert [f.shape[-2:] for f in feats] == [(16, 24), (8, 12), (4, 6), (2, 3)]
+    assert feats[0].shape[1] == channels
+    n_blocks = sum(len(s) for s in net.stages)
+    assert n_blocks == {18: 8, 34: 16, 50: 16}[depth]
+
+
+def test_paper_size_config_builds():
+    m = Tnnmo(PAPER_SIZE)
+    assert len(m.encoder.layers) == 6 and len(m.decoder.layers) == 6
+    assert m.query_embed.shape == (7, 256)
+    assert m.backbone.out_channels[-1] == 2048
+
+
+def test_sine_position_encoding_is_bounded_and_distinct():
+    pe = sine_position_encoding(8, 10, 64)
+    assert pe.shape == (80, 64) and float(pe.abs().max()) <= 1.0
+    d = torch.cdist(pe, pe) + torch.eye(80) * 10
+    assert float(d.min()) > 0.1  # every token has its own code
+
+
+def test_downsample_is_the_models_area_average():
+    img = np.random.default_rng(0).integers(0, 256, (480, 640, 3), dtype=np.uint8)
+    small = downsample(img, 2)
+    pooled = torch.nn.functional.avg_pool2d(torch.from_numpy(img).permute(2, 0, 1)[None].float(), 2)[0]
+    assert np.max(np.abs(small.astype(float) - pooled.permute(1, 2, 0).numpy())) <= 0.5
+
+
+def test_targets_from_the_cache(tiny_cache):
+    b = make_batch(tiny_cache, np.arange(4))
+    assert b.images.shape == (4, 3, 120, 160)
+    vis = b.visible > 0
+    assert torch.all(b.coord_w[vis] == 1.0)  # every visible keypoint is trained at full weight
+    assert torch.all((b.uv_n[vis] >= 0) & (b.uv_n[vis] <= 1))
+    assert torch.all(b.presence.sum(-1) >= 1)  # some component, or the "no object" query
+
+
+def test_a_few_steps_decrease_the_loss_on_a_fixed_batch(tiny_cache):
+    torch.manual_seed(0)
+    m = Tnnmo(TINY)
+    opt = torch.optim.AdamW(m.parameters(), lr=2e-3)
+    batch = make_batch(tiny_cache, np.arange(4))
+    losses = []
+    for _ in range(8):
+        terms = loss_terms(m(batch.images, reduced=True), batch)
+        opt.zero_grad()
+        terms["total"].backward()
+        opt.step()
+        losses.append(float(terms["total"].detach()))
+    assert losses[-1] < 0.8 * losses[0], losses
+
+
+def _cfg(**kw):
+    base = dict(steps=4, batch_size=2, lr=1e-3, warmup_steps=1, checkpoint_every=2, val_every=100, val_frames=2,
+                bf16=False, threads=1, model=TINY)
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def test_resume_restores_step_optimizer_and_gives_the_same_weights(tiny_cache, tmp_path):
+    caches = (tiny_cache, tiny_cache)
+    train(_cfg(), tmp_path / "straight", caches=caches, progress=False, log=lambda m: None)
+    train(_cfg(), tmp_path / "broken", caches=caches, progress=False, log=lambda m: None, stop_after=2)
+    ck2 = torch.load(tmp_path / "broken" / "checkpoints" / "last.pt", weights_only=False)
+    assert ck2["step"] == 2
+    assert len(ck2["optimizer"]["state"]) > 0
+    assert all(int(s["step"]) == 2 for s in ck2["optimizer"]["state"].values())
+    train(None, tmp_path / "broken", resume=tmp_path / "broken", caches=caches, progress=False, log=lambda m: None)
+    a = torch.load(tmp_path / "straight" / "checkpoints" / "last.pt", weights_only=False)
+    b = torch.load(tmp_path / "broken" / "checkpoints" / "last.pt", weights_only=False)
+    assert a["step"] == b["step"] == 4
+    for k in a["model"]:
+        assert torch.allclose(a["model"][k].float(), b["model"][k].float(), atol=1e-6), k
+    for sa, sb in zip(a["optimizer"]["state"].values(), b["optimizer"]["state"].values()):
+        assert torch.allclose(sa["exp_avg"], sb["exp_avg"], atol=1e-7)
+    assert (tmp_path / "broken" / "val.csv").exists() and (tmp_path / "broken" / "val.png").exists()

@@ -1,0 +1,144 @@
+"""Command functions of the pose estimator, registered by ``vitlctl/cli.py``::
+
+    from vitlctl.perception.cli import eval_perception_cmd, export_onnx_cmd, train_cmd
+    app.command("train")(train_cmd)
+    export_app = typer.Typer(no_args_is_help=True, help="Export models for deployment runtimes.")
+    export_app.command("onnx")(export_onnx_cmd)
+    app.add_typer(export_app, name="export")
+    eval_app = typer.Typer(no_args_is_help=True, help="Evaluate components on held-out data.")
+    eval_app.command("perception")(eval_perception_cmd)
+    app.add_typer(eval_app, name="eval")
+
+Bad input stops with one line and exit code 2.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import typer
+from rich.console import Console
+
+console = Console()
+err_console = Console(stderr=True)
+
+
+def _fail(message: str, code: int = 2):
+    err_console.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
+    raise typer.Exit(code)
+
+
+def train_cmd(
+    out: Path = typer.Option(None, "--out", "-o", help="Run folder (default runs/train/<date>-<time>/)."),
+    resume: Path = typer.Option(None, "--resume", help="Resume a run: its folder or a checkpoint file."),
+    steps: int = typer.Option(6000, help="Optimiser steps (the schedule's length)."),
+    max_minutes: float = typer.Option(0.0, help="Wall-clock budget; the schedule follows time if it runs out first."),
+    batch_size: int = typer.Option(16, help="Frames per step."),
+    lr: float = typer.Option(7e-4, help="Peak learning rate (AdamW)."),
+    n_train: int = typer.Option(24000, help="Rendered training frames (cached under runs/cache/perception)."),
+    seed: int = typer.Option(0, help="Seed of initialisation and batch order."),
+    data_seed: int = typer.Option(1, help="Seed of the rendered training frames (validation uses data_seed + 1)."),
+    checkpoint_every: int = typer.Option(250, help="Write checkpoints/last.pt every this many steps."),
+    keep_every: int = typer.Option(0, help="Also keep checkpoints/step_N.pt every this many steps (0: never)."),
+    val_every: int = typer.Option(250, help="Validate (and update val.csv/json/png) every this many steps."),
+    threads: int = typer.Option(2, help="torch threads."),
+    bf16: bool = typer.Option(True, help="bfloat16 autocast for the backbone (the heads stay float32)."),
+    depth: int = typer.Option(18, help="ResNet depth: 18, 34 or 50."),
+    width: float = typer.Option(0.5, help="ResNet channel multiplier."),
+    d_model: int = typer.Option(128, help="Transformer width."),
+    layers: int = typer.Option(2, help="Encoder and decoder layers (each)."),
+    ship_to: Path = typer.Option(None, help="Also write the EMA weights as an inference checkpoint here."),
+):
+    """Train TNN-MO on the project's own renders (seeded, resumable, validation curve in the run folder)."""
+    from vitlctl.perception.model import TnnmoModelConfig
+    from vitlctl.perception.train import TrainConfig, default_run_dir, export_weights, train
+
+    for name, v in (("steps", steps), ("batch-size", batch_size), ("n-train", n_train), ("threads", threads),
+                    ("checkpoint-every", checkpoint_every), ("val-every", val_every)):
+        if v <= 0:
+            _fail(f"--{name}: must be > 0, got {v}")
+    if depth not in (18, 34, 50):
+        _fail(f"--depth: must be 18, 34 or 50, got {depth}")
+    if lr <= 0 or width <= 0 or max_minutes < 0:
+        _fail("--lr and --width must be > 0, --max-minutes >= 0")
+    run_dir = Path(out) if out else (Path(resume) if resume and Path(resume).is_dir() else default_run_dir())
+    cfg = None
+    if resume is None:
+        model = TnnmoModelConfig(backbone_depth=depth, width=width, d_model=d_model, encoder_layers=layers,
+                                 decoder_layers=layers, n_heads=max(1, d_model // 32), ffn_dim=4 * d_model)
+        cfg = TrainConfig(steps=steps, batch_size=batch_size, lr=lr, n_train=n_train, seed=seed, train_seed=data_seed,
+                          val_seed=data_seed + 1, checkpoint_every=checkpoint_every, keep_every=keep_every,
+                          val_every=val_every, threads=threads, bf16=bf16, max_minutes=max_minutes, model=model)
+    try:
+        row = train(cfg, run_dir, resume=resume, log=lambda m: console.print(m, highlight=False))
+    except FileNotFoundError as exc:
+        _fail(str(exc))
+    console.print(f"run folder: {run_dir}  (val.csv, val.json, val.png, checkpoints/last.pt)", highlight=False)
+    console.print(json.dumps({k: round(v, 4) if isinstance(v, float) else v for k, v in row.items()}), highlight=False)
+    if ship_to:
+        export_weights(run_dir / "checkpoints" / "last.pt", Path(ship_to))
+        console.print(f"wrote {ship_to}", highlight=False)
+
+
+def export_onnx_cmd(
+    out: Path = typer.Argument(Path("runs/export/tnnmo.onnx"), help="The .onnx file to write."),
+    checkpoint: Path = typer.Option(None, help="TNN-MO checkpoint (default: the shipped checkpoints/tnnmo_cpu.pt)."),
+    frames: int = typer.Option(2, help="Rendered frames to check the export on."),
+    json_path: Path = typer.Option(None, "--json", help="Also write the check's figures here."),
+):
+    """Export TNN-MO to ONNX and check it against the torch output (onnxruntime)."""
+    from vitlctl.perception.estimator import DEFAULT_CHECKPOINT
+    from vitlctl.perception.onnx_export import export_and_check
+    from vitlctl.perception.train import load_model
+
+    ck = Path(checkpoint) if checkpoint else DEFAULT_CHECKPOINT
+    if not ck.exists():
+        _fail(f"{ck}: no such checkpoint")
+    if frames <= 0:
+        _fail(f"--frames: must be > 0, got {frames}")
+    model, _ = load_model(ck)
+    try:
+        with console.status("exporting and checking ..."):
+            res = export_and_check(model, out, frames)
+    except ImportError as exc:
+        _fail(f"{exc.name}: not installed (pip install onnx onnxruntime)")
+    except OSError as exc:
+        _fail(f"{out}: cannot write ({exc.strerror})")
+    d = res["max_abs_diff"]
+    console.print(f"wrote {res['path']} ({res['bytes'] / 1e6:.1f} MB); onnxruntime vs torch on {res['frames_checked']} "
+                  f"frames: keypoints {d['kp_px']:.2e} px, presence logits {d['presence_logit']:.2e}, "
+                  f"log sigma {d['log_sigma']:.2e} (max abs)", highlight=False)
+    if json_path:
+        json_path.parent.mkdir(parents=True, exist_ok=True)
+        json_path.write_text(json.dumps(res, indent=2))
+
+
+def eval_perception_cmd(
+    json_path: Path = typer.Option(Path("runs/eval/perception.json"), "--json", help="Where to write the figures."),
+    n: int = typer.Option(200, "-n", help="Held-out frames."),
+    seed: int = typer.Option(None, help="Seed of the held-out frames (default: data.EVAL_SEED)."),
+    checkpoint: Path = typer.Option(None, help="TNN-MO checkpoint (default: the shipped checkpoints/tnnmo_cpu.pt)."),
+    threads: int = typer.Option(2, help="torch threads."),
+):
+    """Pose error (% of range, deg) and detection rate on renders the model never saw; table + JSON."""
+    from rich.progress import Progress
+
+    from vitlctl.perception.data import EVAL_SEED
+    from vitlctl.perception.estimator import TnnmoEstimator
+    from vitlctl.perception.eval import evaluate, print_table
+
+    if n <= 0:
+        _fail(f"-n: must be > 0, got {n}")
+    try:
+        est = TnnmoEstimator(checkpoint, threads=threads)
+    except FileNotFoundError as exc:
+        _fail(str(exc))
+    with Progress(console=console, transient=True) as bar:
+        task = bar.add_task("evaluating", total=n)
+        res = evaluate(est, n=n, seed=EVAL_SEED if seed is None else seed,
+                       progress=lambda i, _n: bar.update(task, completed=i))
+    print_table(res, console)
+    json_path.parent.mkdir(parents=True, exist_ok=True)
+    json_path.write_text(json.dumps(res, indent=2))
+    console.print(f"wrote {json_path}", highlight=False)

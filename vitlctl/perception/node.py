@@ -1,0 +1,73 @@
+"""``perception=tnnmo``: the flight's pose fixes from rendered frames through the trained TNN-MO.
+
+``TnnmoPerception`` is a ``GridPerception`` (timing, grid scheduling and drops as
+the oracle's).  For every frame taken it renders the camera view from the true
+pose at capture, ``T_SC = T_SB * T_BC`` (standing in for the ground station:
+the frame the mocap pose would give), runs ``TnnmoEstimator`` on it and
+publishes the fix after the link and inference delays.  A frame with no fix is
+counted (``summary()["no_fix"]`` by reason) and announced on ``events``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from vitlctl.config import ConfigError
+from vitlctl.frames import Pose
+from vitlctl.messages import PoseMeasurement, State
+from vitlctl.nodes.perception import GridPerception
+from vitlctl.perception.config import TnnmoPerceptionConfig
+from vitlctl.scene.camera import Camera
+
+
+def estimator_from_config(cfg: TnnmoPerceptionConfig, camera: Camera):
+    """The ``TnnmoEstimator`` a ``perception=tnnmo`` config describes, for frames of ``camera``.
+
+    Also what each real-time estimator instance runs.  A missing checkpoint is a one-line ``ConfigError``.
+    """
+    from vitlctl.perception.estimator import TnnmoEstimator
+
+    try:
+        return TnnmoEstimator(
+            cfg.checkpoint, K=camera.K, image_size=(camera.height, camera.width),
+            presence_threshold=cfg.presence_threshold, visibility_threshold=cfg.visibility_threshold,
+            sigma_max_px=cfg.sigma_max_px, sigma_floor_px=cfg.sigma_floor_px, use_hidden=cfg.use_hidden,
+            weighted_pnp=cfg.weighted_pnp,
+            min_points=cfg.min_points, max_rms_px=cfg.max_rms_px, cov_scale=cfg.cov_scale, threads=cfg.threads,
+            ship_reference_m=cfg.ship_reference_m,
+        )
+    except FileNotFoundError as exc:
+        raise ConfigError(f"perception.checkpoint: {exc}") from None
+
+
+class TnnmoPerception(GridPerception):
+    """Rendered frames -> TNN-MO -> EPnP per component -> fused fix, delivered late."""
+
+    def __init__(self, cfg: TnnmoPerceptionConfig, *, scheduling, vehicle=None, camera: Camera | None = None,
+                 rng: np.random.Generator, period_s: float):
+        from vitlctl.perception.estimator import TnnmoEstimator
+        from vitlctl.render.mesh import MeshRenderer
+
+        render_camera = Camera.from_config(cfg.renderer.camera)
+        camera = camera or render_camera
+        if not (np.allclose(camera.K, render_camera.K) and np.allclose(camera.T_BC.R, render_camera.T_BC.R)
+                and np.allclose(camera.T_BC.p, render_camera.T_BC.p)
+                and (camera.width, camera.height) == (render_camera.width, render_camera.height)):
+            raise ConfigError("perception.renderer.camera: differs from the flight's renderer.camera "
+                              "(the fixes must use the camera the frames are rendered with)")
+        super().__init__(cfg, scheduling=scheduling, camera=camera, rng=rng, period_s=period_s)
+        self.renderer = MeshRenderer(cfg.renderer)
+        self.estimator = estimator_from_config(cfg, camera)
+        self.T_BC = camera.T_BC
+        # Appearance draws get their own stream so that the timing draws stay those of the oracle.
+        self.look_rng = np.random.default_rng(rng.integers(2**63)) if cfg.randomize_appearance else None
+
+    def measure(self, state: State, t: float, instance: int) -> PoseMeasurement | None:
+        T_SC = Pose(np.asarray(state.R, float), np.asarray(state.x, float)).compose(self.T_BC)
+        frame = self.renderer.render(T_SC, self.look_rng)
+        return self.estimator.estimate(frame.image, t, instance)
+
+    def summary(self) -> dict:
+        out = super().summary()
+        out["no_fix"] = self.estimator.summary()["no_fix"]
+        return out
