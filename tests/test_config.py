@@ -95,7 +95,8 @@ def test_cli_config_prints_the_composition(cli, tmp_path):
 
 def test_two_run_multirun_sweep(cli, tmp_path):
     r = cli(
-        "fly", "-m", "+mission=hover", "mission.hover_s=0.5", "estimator=truth,mocap", "run.print_table=false",
+        "fly", "-m", "perception=oracle", "+mission=hover", "mission.hover_s=0.5", "estimator=truth,mocap",
+        "run.print_table=false",
         f"hydra.sweep.dir={tmp_path}/sweep", "hydra/launcher=joblib", cwd=tmp_path,
     )
     assert r.returncode == 0, r.stderr[-2000:]

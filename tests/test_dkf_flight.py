@@ -11,7 +11,7 @@ from vitlctl.pipeline import run_flight
 def flights(tmp_path_factory):
     out = {}
     for mode in ("delayed", "naive"):
-        cfg = compose(["+mission=outback", "estimator=dkf", "perception=oracle", f"estimator.mode={mode}",
+        cfg = compose(["perception=oracle", "+mission=outback", "estimator=dkf", "perception=oracle", f"estimator.mode={mode}",
                        "run.record=false"])
         out[mode] = run_flight(cfg, tmp_path_factory.mktemp(mode)).metrics
     return out

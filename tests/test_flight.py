@@ -14,7 +14,7 @@ from vitlctl.records import read_topics
 @pytest.fixture(scope="module")
 def outback_truth(tmp_path_factory):
     out = tmp_path_factory.mktemp("outback_truth")
-    return run_flight(compose(["+mission=outback", "estimator=truth"]), out)
+    return run_flight(compose(["perception=oracle", "+mission=outback", "estimator=truth"]), out)
 
 
 def test_control_with_perfect_state_is_a_small_fraction_of_the_paper(outback_truth):
@@ -49,15 +49,15 @@ def test_run_folder_holds_config_log_and_metrics(outback_truth):
 
 
 def test_mocap_estimator_flies_the_mission(tmp_path):
-    m = run_flight(compose(["+mission=outback", "estimator=mocap", "run.record=false"]), tmp_path).metrics
+    m = run_flight(compose(["perception=oracle", "+mission=outback", "estimator=mocap", "run.record=false"]), tmp_path).metrics
     assert m["stop_reason"] == "mission_complete"
     assert m["estimation"]["position"]["mae"] < 0.005
     assert m["control"]["position"]["mae"] < 0.1 * PAPER_MAE["control"]["position"]
 
 
 def test_seed_reproducibility(tmp_path):
-    a = run_flight(compose(["+mission=hover", "mission.hover_s=1", "run.record=false"]), tmp_path / "a").metrics
-    b = run_flight(compose(["+mission=hover", "mission.hover_s=1", "run.record=false"]), tmp_path / "b").metrics
-    c = run_flight(compose(["+mission=hover", "mission.hover_s=1", "run.record=false", "seed=7"]), tmp_path / "c").metrics
+    a = run_flight(compose(["perception=oracle", "+mission=hover", "mission.hover_s=1", "run.record=false"]), tmp_path / "a").metrics
+    b = run_flight(compose(["perception=oracle", "+mission=hover", "mission.hover_s=1", "run.record=false"]), tmp_path / "b").metrics
+    c = run_flight(compose(["perception=oracle", "+mission=hover", "mission.hover_s=1", "run.record=false", "seed=7"]), tmp_path / "c").metrics
     assert a["estimation"] == b["estimation"] and a["control"] == b["control"]
     assert a["estimation"] != c["estimation"]

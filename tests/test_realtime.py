@@ -205,7 +205,7 @@ def test_realtime_flight_survives_a_killed_instance_and_leaves_nothing_behind(tm
     from vitlctl.pipeline import run_flight_realtime
 
     monkeypatch.setenv("VITLCTL_TEST_MARK", "realtime")
-    cfg = compose(["+mission=hover", "mission.hover_s=4", "runtime=realtime", "runtime.show_status=false",
+    cfg = compose(["perception=oracle", "+mission=hover", "mission.hover_s=4", "runtime=realtime", "runtime.show_status=false",
                    f"runtime.base_port={free_base_port()}"])
     typed = validate(cfg)
     result = run_flight_realtime(typed, tmp_path, kill_instance_at=(1, 6.0))

@@ -73,7 +73,7 @@ def test_missing_file_is_one_line(tmp_path):
 def _fly_and_kill(run, whole_group: bool):
     """Start a flight, SIGKILL it mid-run (its writer process too if ``whole_group``)."""
     proc = subprocess.Popen(
-        [sys.executable, "-m", "vitlctl.cli", "fly", "+mission=outback", f"hydra.run.dir={run}"],
+        [sys.executable, "-m", "vitlctl.cli", "fly", "perception=oracle", "+mission=outback", f"hydra.run.dir={run}"],
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
     )
     mcap = run / "flight.mcap"
@@ -119,7 +119,7 @@ def test_sigkill_of_everything_is_recovered_up_to_the_last_chunk(tmp_path):
 @pytest.fixture(scope="module")
 def short_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("short")
-    return run_flight(compose(["+mission=outback", "mission.leg_length_m=2.0"]), out)
+    return run_flight(compose(["perception=oracle", "+mission=outback", "mission.leg_length_m=2.0"]), out)
 
 
 def test_report_recomputes_the_table_and_writes_the_figures(short_run):
@@ -146,7 +146,7 @@ def test_cli_report_compares_runs(cli, short_run, tmp_path):
 
 def test_2x2_sweep_summary_has_four_rows(cli, tmp_path):
     sweep = tmp_path / "sweep"
-    r = cli("fly", "-m", "+mission=hover", "mission.hover_s=0.5", "estimator=truth,mocap", "seed=0,1",
+    r = cli("fly", "perception=oracle", "-m", "+mission=hover", "mission.hover_s=0.5", "estimator=truth,mocap", "seed=0,1",
             "run.print_table=false", "hydra/launcher=cluster_local", f"hydra.sweep.dir={sweep}", cwd=tmp_path)
     assert r.returncode == 0, r.stderr[-2000:]
     rows = list(csv.DictReader(open(sweep / "summary.csv")))
@@ -164,7 +164,7 @@ def test_2x2_sweep_summary_has_four_rows(cli, tmp_path):
 def test_ci_sweep_naive_is_worse_than_delayed_at_the_worst_case(cli, tmp_path):
     """The CI sweep over mocked hardware: DKF mode x fix delay, short missions, oracle fixes."""
     sweep = tmp_path / "ci"
-    r = cli("fly", "-m", "+mission=outback", "mission.leg_length_m=3.0", "mission.hover_s=1.0",
+    r = cli("fly", "perception=oracle", "-m", "+mission=outback", "mission.leg_length_m=3.0", "mission.hover_s=1.0",
             "estimator.mode=naive,delayed", "perception.link_s=0.05,0.19", "run.record=false", "run.print_table=false",
             "hydra/launcher=joblib", f"hydra.sweep.dir={sweep}", cwd=tmp_path)
     assert r.returncode == 0, r.stderr[-2000:]

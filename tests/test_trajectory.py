@@ -8,7 +8,7 @@ from vitlctl.nodes.mission import plan
 
 @pytest.fixture(scope="module")
 def outback():
-    cfg = validate(compose(["+mission=outback"]))
+    cfg = validate(compose(["perception=oracle", "+mission=outback"]))
     return cfg, plan(cfg.mission, cfg.vehicle.gear_height_m)
 
 
@@ -96,7 +96,7 @@ def test_land_request_in_flight(tmp_path):
             requested.append(t)
             ctl.land()
 
-    m = run_flight(compose(["+mission=outback", "estimator=truth", "run.record=false"]), tmp_path,
+    m = run_flight(compose(["perception=oracle", "+mission=outback", "estimator=truth", "run.record=false"]), tmp_path,
                    extra_taps=(tap,), control=ctl).metrics
     assert m["stop_reason"] == "mission_complete" and m["duration_s"] < 75.0  # the full mission takes ~100 s
     assert m["control"]["position"]["mae"] < 0.01
@@ -109,7 +109,7 @@ def test_pace_keeps_simulated_time_on_the_wall_clock(tmp_path):
     from vitlctl.pipeline import run_flight
 
     t0 = time.monotonic()
-    m = run_flight(compose(["+mission=hover", "mission.hover_s=0", "mission.idle_s=0.5", "runtime.pace=4",
+    m = run_flight(compose(["perception=oracle", "+mission=hover", "mission.hover_s=0", "mission.idle_s=0.5", "runtime.pace=4",
                             "run.record=false", "estimator=truth"]), tmp_path).metrics
     wall = time.monotonic() - t0
     assert wall > m["duration_s"] / 4 * 0.95

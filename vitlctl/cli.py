@@ -25,10 +25,20 @@ app.add_typer(bench_app, name="bench")
 
 
 def _register_subcommands() -> None:
+    from vitlctl.gui.cli import gui_command
+    from vitlctl.perception.cli import eval_perception_cmd, export_onnx_cmd, train_cmd
     from vitlctl.render.cli import bench_render_command, render_app
 
     app.add_typer(render_app, name="render")
     bench_app.command("render")(bench_render_command)
+    app.command("gui", context_settings={"allow_extra_args": True, "ignore_unknown_options": True})(gui_command)
+    app.command("train")(train_cmd)
+    export_app = typer.Typer(no_args_is_help=True, help="Export models for deployment runtimes.")
+    export_app.command("onnx")(export_onnx_cmd)
+    app.add_typer(export_app, name="export")
+    eval_app = typer.Typer(no_args_is_help=True, help="Evaluate components on held-out data.")
+    eval_app.command("perception")(eval_perception_cmd)
+    app.add_typer(eval_app, name="eval")
 
 
 _register_subcommands()
@@ -74,7 +84,9 @@ def fly(ctx: typer.Context):
         _validated(job)
     from vitlctl.fly import hydra_entry
 
-    sys.argv = ["vitlctl-fly", *args]
+    # Hydra's parser wants -m before the overrides; users may put it anywhere.
+    ordered = [a for a in args if a in ("-m", "--multirun")] + [a for a in args if a not in ("-m", "--multirun")]
+    sys.argv = ["vitlctl-fly", *ordered]
     hydra_entry()
 
 
@@ -92,31 +104,50 @@ def config(ctx: typer.Context, resolve: bool = typer.Option(False, help="Resolve
 def bench_loop(
     ctx: typer.Context,
     json_path: Path = typer.Option(None, "--json", help="Write the figures to this JSON file."),
+    repeats: int = typer.Option(3, help="Flights per variant; the best is reported (the least disturbed)."),
 ):
-    """Simulated seconds per wall second of the default flight stack on the outback mission."""
+    """Simulated seconds per wall second of the default flight stack on the outback mission.
+
+    The flight stack (plant, IMU, Vicon, oracle fixes at the paper's worst case,
+    DKF, mission, controller) runs on one core; it is timed without the MCAP log (the loop) and with it
+    (the log's writer process then runs beside it).
+    """
     from vitlctl.pipeline import run_flight
 
     overrides, _ = _split_args(list(ctx.args))
     if not any(o.startswith("+mission=") for o in overrides):
         overrides = ["+mission=outback", *overrides]
+    if not any(o.startswith("perception=") for o in overrides):
+        overrides = ["perception=oracle", *overrides]  # the loop's benchmark: oracle fixes (no network in the loop)
     cfg, _ = _validated(overrides)
-    warm, _ = _validated(["+mission=hover", "mission.hover_s=0.5", *[o for o in overrides if not o.startswith("+mission=")]])
+    rest = [o for o in overrides if not o.startswith("+mission=")]
+    warm, _ = _validated(["+mission=hover", "mission.hover_s=0.5", *rest])
+    results = {}
     with tempfile.TemporaryDirectory() as tmp, console.status("warming up (compiling the core)..."):
         run_flight(warm, Path(tmp) / "warmup")
-    with tempfile.TemporaryDirectory() as tmp, console.status("flying the mission in simulated time..."):
-        result = run_flight(cfg, Path(tmp) / "bench")
-    m = result.metrics
+        for record in (False, True):
+            best = None
+            for i in range(max(1, repeats)):
+                m = run_flight(cfg, Path(tmp) / f"bench-{record}-{i}", record=record).metrics
+                if best is None or m["wall_s"] < best["wall_s"]:
+                    best = m
+            results[record] = best
+    loop, logged = results[False], results[True]
     out = {
-        "real_time_factor": m["real_time_factor"],
-        "sim_s": m["duration_s"],
-        "wall_s": m["wall_s"],
+        "real_time_factor": loop["real_time_factor"],
+        "sim_s": loop["duration_s"],
+        "wall_s": loop["wall_s"],
+        "with_mcap_log": {"real_time_factor": logged["real_time_factor"], "wall_s": logged["wall_s"]},
         "overrides": overrides,
-        "topics_logged": result.topic_counts,
+        "repeats": repeats,
     }
-    table = Table(title="bench loop")
-    for col in ("mission", "sim_s", "wall_s", "real-time factor"):
+    table = Table(title="bench loop (outback, 200 Hz)")
+    for col in ("variant", "sim_s", "wall_s", "real-time factor"):
         table.add_column(col, justify="right")
-    table.add_row(str(cfg.mission.name), f"{out['sim_s']:.1f}", f"{out['wall_s']:.2f}", f"{out['real_time_factor']:.1f}x")
+    table.add_row("flight stack, one core", f"{loop['duration_s']:.1f}", f"{loop['wall_s']:.2f}",
+                  f"{loop['real_time_factor']:.1f}x")
+    table.add_row("+ MCAP log of every topic", f"{logged['duration_s']:.1f}", f"{logged['wall_s']:.2f}",
+                  f"{logged['real_time_factor']:.1f}x")
     console.print(table)
     if json_path is not None:
         json_path.parent.mkdir(parents=True, exist_ok=True)

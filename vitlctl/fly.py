@@ -18,10 +18,15 @@ def task(cfg: DictConfig) -> dict:
     """Fly the composed config into Hydra's output dir; returns the metrics."""
     ensure_registered()
     out_dir = Path(HydraConfig.get().runtime.output_dir)
-    result = run_flight(cfg, out_dir)
+    if cfg.gui:  # the web GUI beside the flight, fed through a bus tap (vitlctl.gui.cli)
+        from vitlctl.gui.cli import fly_with_gui
+
+        result = fly_with_gui(cfg, out_dir, list(HydraConfig.get().overrides.task))
+    else:
+        result = run_flight(cfg, out_dir)
     console = Console()
     m = result.metrics
-    if cfg.run.print_table:
+    if cfg.run.print_table and m["estimation"] is not None:
         print_table(m, console, title=f"{cfg.mission.name}: estimator={HydraConfig.get().runtime.choices.get('estimator')}")
     console.print(
         f"{m['duration_s']:.1f} s simulated in {m['wall_s']:.2f} s ({m['real_time_factor']:.0f}x real time), "

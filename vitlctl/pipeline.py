@@ -238,17 +238,17 @@ def run_flight(cfg: DictConfig, out_dir: Path, record: bool | None = None, extra
     finally:
         counts = recorder.close() if recorder is not None else {}
     wall = time.perf_counter() - wall0
-    hist = align(
-        collector.columns("truth"),
-        collector.columns("estimate"),
-        collector.columns("desired"),
-        collector.columns("command"),
-        flight.runtime.dt_s,
-    )
-    metrics = evaluate(hist)
+    cols = {k: collector.columns(k) for k in ("truth", "estimate", "desired", "command")}
+    try:
+        hist = align(cols["truth"], cols["estimate"], cols["desired"], cols["command"], flight.runtime.dt_s)
+        metrics = evaluate(hist)
+        evaluated_s = float(hist.t[-1] - hist.t[0])
+    except (ValueError, KeyError):  # stopped before take-off (aborted early): there is nothing to evaluate
+        metrics = {"estimation": None, "control": None}
+        evaluated_s = 0.0
     summaries = {n.name: n.summary() for n in flight.nodes if hasattr(n, "summary")}
     est = summaries.get("estimator", {})
-    if collector.rows["estimate_cov"]:
+    if collector.rows["estimate_cov"] and evaluated_s > 0:
         metrics["consistency"] = consistency(
             collector.columns("truth"), collector.columns("estimate"), collector.columns("estimate_cov"),
             flight.runtime.dt_s,
@@ -263,7 +263,7 @@ def run_flight(cfg: DictConfig, out_dir: Path, record: bool | None = None, extra
             "wall_s": wall,
             "real_time_factor": outcome.t_end / wall if wall > 0 else float("inf"),
             "stop_reason": outcome.stop_reason,
-            "evaluated_s": float(hist.t[-1] - hist.t[0]),
+            "evaluated_s": evaluated_s,
         }
     )
     (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))

@@ -44,7 +44,7 @@ def job_rows(sweep_dir: Path) -> list[dict[str, Any]]:
             m = json.loads(mpath.read_text())
             row["status"] = m.get("stop_reason", "done")
             for part, q, col in METRIC_COLUMNS:
-                row[col] = m[part][q]["mae"]
+                row[col] = m[part][q]["mae"] if m.get(part) else None
             cons = m.get("consistency")
             if cons:
                 row["nees_mean"] = cons.get("nees_mean")

@@ -198,7 +198,7 @@ _HEADER = struct.Struct("<HqI")
 _ANNOUNCE = 0xFFFF
 _JPEG = 0xFFFE  # payload: float64 capture time + JPEG bytes (a rendered frame for /camera/compressed)
 _T = struct.Struct("<d")
-BATCH = 512
+_FLUSH_FRAMES = 256  # header + payload frames per batch: small batches stay in cache
 
 
 def _writer_main(path: str, viz_rate_hz: float, conn, flight_end) -> None:
@@ -273,12 +273,27 @@ class McapRecorder:
             raise RecordingError(detail)
         self._frames: list[bytes] = []
         self._ids: dict[str, int] = {}
+        self._plain: dict[str, int] = {}  # topics whose messages go out as JSON as they are
         self.counts: dict[str, int] = {}
         self._closed = False
 
     def __call__(self, topic: str, msg: Any, t_arrival: float) -> None:
-        cid = self._ids.get(topic)
+        # The 200 Hz path: one dict lookup, one orjson call, one struct pack, two appends.
+        cid = self._plain.get(topic)
+        if cid is not None:
+            data = orjson.dumps(msg, option=_JSON_OPTS)
+            frames = self._frames
+            frames.append(_HEADER.pack(cid, int(t_arrival * _NS), len(data)))
+            frames.append(data)
+            if len(frames) >= _FLUSH_FRAMES:
+                self._send()
+            return
+        self._slow(topic, msg, t_arrival)
+
+    def _slow(self, topic: str, msg: Any, t_arrival: float) -> None:
+        """First message of a topic (announce its channel), and images."""
         is_image = type(msg).__name__ == "Image"
+        cid = self._ids.get(topic)
         if cid is None:
             cid = self._ids[topic] = len(self._ids)
             cls = type(msg)
@@ -288,6 +303,8 @@ class McapRecorder:
                 schema["required"].remove("pixels")
             info = orjson.dumps([cid, topic, cls.__name__, orjson.dumps(schema).decode()])
             self._frames += (_HEADER.pack(_ANNOUNCE, 0, len(info)), info)
+            if not is_image:
+                self._plain[topic] = cid
         log_ns = max(0, int(t_arrival * _NS))
         frames = self._frames
         if is_image:
@@ -305,7 +322,7 @@ class McapRecorder:
             data = orjson.dumps(msg, option=_JSON_OPTS)
         frames.append(_HEADER.pack(cid, log_ns, len(data)))
         frames.append(data)
-        if len(frames) >= 2 * BATCH:
+        if len(frames) >= _FLUSH_FRAMES:
             self._send()
 
     def _send(self) -> None:

@@ -1,0 +1,179 @@
+"""The GUI in a real browser: Debian's headless Chromium driven by playwright (no browser download).
+
+It starts the GUI on a free port, loads it, checks that the 3D canvas draws the
+ship (pixels that change when the ship layer is switched off), starts a mission
+from the Mission tab and sees its state change, and replays a recorded run
+(the time label shows the run's duration, and moves when played).  The
+screenshots stay in ``runs/gui_test/<time>/`` as artefacts.
+"""
+
+import time
+from datetime import datetime
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+CHROMIUM = Path("/usr/bin/chromium")
+ARGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+]
+VIEWPORT = {"width": 1280, "height": 800}
+REPO = Path(__file__).resolve().parents[1]
+
+if not CHROMIUM.exists():
+    pytest.skip(
+        f"no Chromium at {CHROMIUM} (apt-get install chromium): the browser test of the GUI is skipped",
+        allow_module_level=True,
+    )
+playwright = pytest.importorskip("playwright.sync_api", reason="playwright is not installed (pip install -e '.[dev]')")
+
+
+def _png(data: bytes) -> np.ndarray:
+    import cv2
+
+    return cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)[:, :, ::-1]  # RGB
+
+
+def _wait(predicate, timeout_s: float, what: str, step_s: float = 0.25):
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout_s:
+        value = predicate()
+        if value is not None and value is not False:
+            return value
+        time.sleep(step_s)
+    raise AssertionError(f"timed out after {timeout_s:.0f} s waiting for {what}")
+
+
+def _open(browser, url: str):
+    page = browser.new_page(viewport=VIEWPORT)
+    page.goto(url)
+    page.wait_for_selector("canvas", timeout=30_000)  # the client's script ran and made its WebGL canvas
+    # connected: the panel's widgets only exist once the server's messages arrived over the websocket
+    page.get_by_role("tab", name="Live").wait_for(timeout=30_000)
+    close = page.locator(".mantine-Notification-root button")  # the "software WebGL" notice: out of the pictures
+    if close.count():
+        close.first.click()
+    return page
+
+
+def _changed(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Pixels that differ clearly between two screenshots."""
+    return np.abs(a.astype(int) - b.astype(int)).sum(axis=2) > 60
+
+
+def _scene_pixels(page, path: Path) -> np.ndarray:
+    """A screenshot of the page (kept at ``path``)."""
+    data = page.screenshot()
+    path.write_bytes(data)
+    return _png(data)
+
+
+@pytest.fixture(scope="module")
+def artefacts():
+    out = REPO / "runs" / "gui_test" / datetime.now().strftime("%Y-%m-%d-%H-%M-%S")
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+@pytest.fixture(scope="module")
+def browser():
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        # launch() gives Chromium a fresh, temporary user-data-dir of its own (removed on close)
+        b = p.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=ARGS)
+        yield b
+        b.close()
+
+
+@pytest.fixture(scope="module")
+def recorded_run(artefacts):
+    from vitlctl.config import compose
+    from vitlctl.pipeline import run_flight
+
+    run = artefacts / "recorded-hover"
+    result = run_flight(compose(["perception=oracle", "+mission=hover", "mission.hover_s=1", "mission.idle_s=1"]), run)
+    return run, result.metrics
+
+
+def test_live_gui_draws_the_ship_and_starts_a_mission(browser, artefacts):
+    from vitlctl.config import load
+    from vitlctl.gui.app import GuiApp
+
+    base = ["mission.idle_s=0.5", "mission.hover_s=2"]
+    _, typed = load(["perception=oracle", "+mission=hover", *base])
+    app = GuiApp(typed, base_overrides=base, port=0, mission="hover", runs_dir=artefacts / "flights").start()
+    try:
+        assert app.server.get_host() == "127.0.0.1"
+        page = _open(browser, app.url)
+
+        # the canvas draws: not blank, and the ship is in it (pixels that go when the ship layer is hidden;
+        # the View tab is opened first so that only the 3D view and one checkbox differ between the two)
+        page.get_by_role("tab", name="View").click()
+        page.get_by_label("ship mesh").wait_for()
+
+        def drawn():
+            im = _scene_pixels(page, artefacts / "scene.png")
+            return im if np.std(im) > 20 else None
+
+        shown = _wait(drawn, 30, "a drawn canvas")
+        page.get_by_label("ship mesh").uncheck()
+
+        def without_ship():
+            im = _scene_pixels(page, artefacts / "scene-without-ship.png")
+            return im if np.mean(_changed(im, shown)) > 0.03 else None
+
+        hidden = _wait(without_ship, 30, "the ship to disappear")
+        ship = _changed(hidden, shown)
+        assert ship.mean() > 0.03, f"only {ship.mean():.1%} of the page is ship"
+        # the ship's pixels are its hull, deck and house greys, not the sea's blue
+        rgb = shown[ship].astype(int)
+        assert np.mean(np.abs(rgb[:, 0] - rgb[:, 2]) < 40) > 0.8
+        page.get_by_label("ship mesh").check()
+        page.get_by_role("tab", name="Mission").click()
+        state = page.get_by_text("mission state:")
+        assert "ready" in state.inner_text()
+        page.get_by_role("button", name="Start").click()
+        _wait(lambda: "running" in state.inner_text(), 20, "the mission state to say running")
+        assert app.runner.state == "running" and app.runner.run_dir.is_dir()
+        _wait(lambda: "takeoff" in state.inner_text(), 20, "the take-off phase")
+        time.sleep(1.0)
+        _scene_pixels(page, artefacts / "flying.png")
+        page.get_by_role("button", name="Abort").click()
+        _wait(lambda: "finished" in state.inner_text(), 20, "the aborted flight to finish")
+        assert "aborted" in state.inner_text() and (app.runner.run_dir / "flight.mcap").is_file()
+        page.close()
+    finally:
+        app.stop()
+
+
+def test_replay_loads_a_recorded_run(browser, artefacts, recorded_run):
+    from vitlctl.config import load
+    from vitlctl.gui.app import GuiApp
+    from vitlctl.gui.replay import load_replay
+
+    run, metrics = recorded_run
+    _, typed = load([])
+    replay = load_replay(run)
+    assert replay.timeline.end_s == pytest.approx(metrics["duration_s"], abs=0.01)
+    app = GuiApp(typed, replay=replay, port=0).start()
+    try:
+        page = _open(browser, app.url)
+        label = page.get_by_text("t = ")
+        _wait(lambda: f"of {replay.timeline.end_s:.2f} s" in label.inner_text(), 20, "the run's duration in the label")
+        assert label.inner_text().startswith("t = 0.00 s")
+        page.get_by_role("button", name="Play").click()
+        _wait(lambda: not label.inner_text().startswith("t = 0.00 s"), 20, "the replay to move")
+        _wait(lambda: float(label.inner_text().split()[2]) > 6.0, 30, "the replay to reach the take-off")
+        time.sleep(0.6)
+        _scene_pixels(page, artefacts / "replay.png")
+        assert app.replay_controls.clock.t > 6.0
+        page.close()
+    finally:
+        app.stop()

@@ -1,0 +1,62 @@
+"""Config schema of the web GUI (root node ``viewer``; ``gui=true`` on ``vitlctl fly`` opens it).
+
+Light on purpose: ``vitlctl.config.schema`` imports it, so it must not import viser.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from vitlctl.config.fields import fld
+
+
+@dataclass
+class ViewerConfig:
+    """The operator's GUI (viser): where it listens, how often it draws, and what a plan may do."""
+
+    host: str = fld(
+        "127.0.0.1", "address the GUI binds; 127.0.0.1 keeps it on this machine (0.0.0.0 opens it to the network)"
+    )
+    port: int = fld(
+        8080, "TCP port of the GUI (0: any free port; a busy port moves to the next free one)", ge=0, le=65535
+    )
+    update_rate_hz: float = fld(10.0, "rate of the 3D poses and the live panel", unit="Hz", gt=0, le=60)
+    plot_rate_hz: float = fld(
+        2.0, "rate of the time-series plots and the trails (each redraw resends them)", unit="Hz", gt=0, le=20
+    )
+    plot_window_s: float = fld(20.0, "sliding window of the time-series plots", unit="s", gt=0)
+    trail_s: float = fld(120.0, "length of the desired / estimated / true trails (0: the whole flight)", unit="s", ge=0)
+    history_rate_hz: float = fld(
+        50.0, "rate at which the GUI keeps poses for trails and plots (decimated from 200 Hz)", unit="Hz", gt=0
+    )
+    buffer_messages: int = fld(
+        20000, "bound of the flight-to-GUI message buffer (drop-oldest, drops are counted)", gt=0
+    )
+    camera_rate_hz: float = fld(
+        2.0,
+        "rate of the camera frame the GUI renders from the true pose when the stream has none (0: off)",
+        unit="Hz",
+        ge=0,
+    )
+    camera_width_px: int = fld(320, "width of the camera frame shown in the frustum (downscaled)", unit="px", gt=0)
+    max_splats: int = fld(200000, "most 3DGS Gaussians sent to the browser (a larger .ply is subsampled)", gt=0)
+    volume_min_m: list[float] = fld(
+        [-9.0, -3.5, 0.0],
+        "low corner of the flight volume a plan must stay in, in S (the lab hall over the flight deck)",
+        unit="m",
+        length=3,
+    )
+    volume_max_m: list[float] = fld([3.0, 3.5, 3.0], "high corner of the flight volume, in S", unit="m", length=3)
+    max_speed_mps: float = fld(1.5, "highest horizontal speed a plan may ask of the vehicle", unit="m/s", gt=0)
+    max_climb_speed_mps: float = fld(0.8, "highest vertical speed a plan may ask", unit="m/s", gt=0)
+    max_accel_mps2: float = fld(2.0, "highest acceleration a plan may ask", unit="m/s^2", gt=0)
+    max_thrust_fraction: float = fld(0.8, "share of the rotors' full thrust a plan may need at its peak", gt=0, le=1)
+    runs_dir: str = fld("runs", "folder under which flights started from the GUI write runs/<date>/<time>-<mission>")
+    keep_open: bool = fld(True, "after a `vitlctl fly ... gui=true` flight, keep serving until Ctrl-C")
+
+    def check(self) -> list[str]:
+        errs = []
+        for axis, lo, hi in zip("xyz", self.volume_min_m, self.volume_max_m):
+            if lo >= hi:
+                errs.append(f"volume_max_m: {axis} = {hi} must exceed volume_min_m's {lo}")
+        return errs
