@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -146,9 +145,22 @@ class FrameCache:
 
 def _fill(folder: str, spec_json: str, start: int, stop: int) -> None:
     """Worker: render frames [start, stop) into the open-memmap files of ``folder``."""
-    os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+    import numba
+
     from vitlctl.render.config import MeshRendererConfig
     from vitlctl.render.mesh import MeshRenderer
+
+    # One render thread per worker (the workers are the parallelism).  Set per call, not through the
+    # environment: NUMBA_NUM_THREADS cannot change once numba's threads run in this process.
+    prev = numba.get_num_threads()
+    numba.set_num_threads(1)
+    try:
+        _fill_frames(folder, spec_json, start, stop, MeshRenderer, MeshRendererConfig)
+    finally:
+        numba.set_num_threads(prev)
+
+
+def _fill_frames(folder, spec_json, start, stop, MeshRenderer, MeshRendererConfig) -> None:
 
     d = json.loads(spec_json)
     env = PoseEnvelope(**{k: tuple(v) if isinstance(v, list) else v for k, v in d["envelope"].items()})
