@@ -311,7 +311,10 @@ def run_flight_realtime(typed: VitlConfig, out_dir: Path, kill_instance_at: tupl
     inst = {k: v for k, v in info["status"].items() if k.startswith("instance-")}
     timing["dropped"] = int(sum(v.get("dropped", 0) for v in inst.values()))
     timing["no_fix"] = int(sum(v.get("no_fix", 0) for v in inst.values()))
-    timing["link_lost"] = int(info["status"].get("ground", {}).get("link_lost", 0))
+    ground = info["status"].get("ground", {})
+    timing["link_lost"] = int(ground.get("link_lost", 0))
+    timing["frames_rendered"] = int(ground.get("rendered", 0))
+    timing["frames_skipped"] = int(ground.get("skipped", 0))
     metrics["timing"] = timing
     metrics.update({
         "duration_s": float(topics["truth"]["t"][-1]),

@@ -61,7 +61,7 @@ def decode(frames: list[bytes]) -> tuple[str, Any]:
             pixels = np.frombuffer(frames[2], dtype=np.uint8)
             if pixels.size != int(np.prod(shape)):
                 raise ValueError(f"image payload has {pixels.size} bytes for shape {shape}")
-            header["pixels"] = pixels.reshape(shape)
+            header["pixels"] = pixels.reshape(shape).copy()  # writable, owned (the frame buffer is zmq's)
             return topic, messages.from_dict(messages.Image, header)
         name, _, body = bytes(frames[1]).partition(b"\0")
         cls = messages.MESSAGE_TYPES.get(name.decode())

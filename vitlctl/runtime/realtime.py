@@ -306,6 +306,7 @@ def run_ground(spec: ProcessSpec) -> None:
 
         scripted = plan(cfg.mission, vehicle.gear_height)
     rendered = 0
+    skipped = 0
     render_s: list[float] = []
     next_status = 0.0
     while True:
@@ -319,7 +320,11 @@ def run_ground(spec: ProcessSpec) -> None:
             r_wb = ship.R @ so3.from_rpy(0.0, 0.0, scripted.yaw_rad)
             latest = MocapPose(now, ship.R @ smp.pos[0] + ship.p + r_wb @ vehicle.marker_offset, r_wb)
         if latest is not None:
-            for j, k, _tg in sched.due(now):
+            due = sched.due(now)
+            # Frames whose grid slot passed while the ground was busy are skipped, not rendered late:
+            # a late frame would only carry old data into growing delay.
+            skipped += max(0, len(due) - 1)
+            for j, k, _tg in due[-1:]:
                 x, r = marker_to_body_in_ship(latest.p, latest.R, vehicle.marker_offset, ship)
                 T_SC = cam.pose_in_ship(Pose(r, x))
                 t_r = time.perf_counter()
@@ -332,7 +337,8 @@ def run_ground(spec: ProcessSpec) -> None:
         if now >= next_status:
             next_status = now + 1.0 / rt.status_rate_hz
             rs = np.asarray(render_s[-50:]) if render_s else np.zeros(1)
-            _status(pub, clock, "ground", {"rendered": rendered, "link_queue": link.depth, "link_lost": link.lost,
+            _status(pub, clock, "ground", {"rendered": rendered, "skipped": skipped, "link_queue": link.depth,
+                                           "link_lost": link.lost,
                                            "render_ms": float(rs.mean() * 1e3)})
             if _stop_requested(control):
                 break
