@@ -38,4 +38,8 @@ def test_delayed_filter_beats_the_paper(flights):
 
 def test_naive_fusion_is_clearly_worse(flights):
     d, n = flights["delayed"], flights["naive"]
-    assert n["stop_reason"] == "diverged" or n["estimation"]["position"]["mae"] > 3 * d["estimation"]["position"]["mae"]
+    assert d["stop_reason"] == "mission_complete"
+    # treating 0.55 s old fixes as current: the gate rejects them, the filter dead-reckons and the vehicle
+    # leaves its path during the climb; the safety stop (run.abort_tracking_error_m, 3 m) ends the flight
+    assert n["stop_reason"] == "tracking_lost" and n["duration_s"] < 30.0
+    assert n["estimation"]["position"]["mae"] > 3 * d["estimation"]["position"]["mae"]

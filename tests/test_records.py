@@ -162,20 +162,22 @@ def test_2x2_sweep_summary_has_four_rows(cli, tmp_path):
 
 
 def test_ci_sweep_naive_is_worse_than_delayed_at_the_worst_case(cli, tmp_path):
-    """The CI sweep over mocked hardware: DKF mode x fix delay, short missions, oracle fixes."""
+    """The CI sweep over mocked hardware: DKF mode x fix delay (0.19 s and the paper's 0.55 s), short missions."""
     sweep = tmp_path / "ci"
     r = cli("fly", "perception=oracle", "-m", "+mission=outback", "mission.leg_length_m=3.0", "mission.hover_s=1.0",
-            "estimator.mode=naive,delayed", "perception.link_s=0.05,0.19", "run.record=false", "run.print_table=false",
-            "hydra/launcher=joblib", f"hydra.sweep.dir={sweep}", cwd=tmp_path)
+            "estimator.mode=naive,delayed", "perception.inference_s=0.0,0.36", "run.record=false",
+            "run.print_table=false", "hydra/launcher=joblib", f"hydra.sweep.dir={sweep}", cwd=tmp_path)
     assert r.returncode == 0, r.stderr[-2000:]
     rows = list(csv.DictReader(open(sweep / "summary.csv")))
     assert len(rows) == 4
-    by = {(row["estimator.mode"], row["perception.link_s"]): row for row in rows}
+    by = {(row["estimator.mode"], row["perception.inference_s"]): row for row in rows}
 
-    def err(mode, link):
-        row = by[(mode, link)]
+    def err(mode, inference):
+        row = by[(mode, inference)]
         return float(row["est_pos_mae_m"]) if row["status"] == "mission_complete" else float("inf")
 
-    assert err("delayed", "0.19") < 0.066  # the paper's estimation MAE, at its 0.55 s worst case
-    assert err("naive", "0.19") > 3 * err("delayed", "0.19")  # fusing late fixes as current is much worse
-    assert err("naive", "0.19") > err("naive", "0.05")  # and gets worse with the delay
+    assert by[("delayed", "0.36")]["status"] == "mission_complete" and float(by[("delayed", "0.36")]["duration_s"]) > 50
+    assert err("delayed", "0.36") < 0.066  # the paper's estimation MAE, at its 0.55 s worst case
+    assert err("naive", "0.36") > 3 * err("delayed", "0.36")  # fusing late fixes as current is much worse
+    assert err("naive", "0.0") < float("inf")  # at 0.19 s naive still flies the mission ...
+    assert err("naive", "0.36") > err("naive", "0.0") > err("delayed", "0.0")  # ... worse with the delay, never better

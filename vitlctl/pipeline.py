@@ -171,7 +171,7 @@ class FlightControl:
         self.abort_requested = True
 
 
-def stop_when(flight: Flight, control: FlightControl | None = None):
+def stop_when(flight: Flight, control: FlightControl | None = None, abort_tracking_error_m: float = 0.0):
     """Stop predicates, first one to fire names the reason."""
     plant = flight.nodes[0]
 
@@ -193,7 +193,18 @@ def stop_when(flight: Flight, control: FlightControl | None = None):
             return "diverged"
         return None
 
-    checks = (mission_complete, diverged, aborted)
+    def tracking_lost(t: float) -> str | None:
+        # the lab's safety pilot: a vehicle this far off its path is taken over, not flown on (10 Hz check)
+        if abort_m <= 0.0 or count[0] % every:
+            return None
+        s = getattr(plant, "s", None)
+        if s is None:
+            return None
+        p_d = flight.mission.trajectory.sample([t]).pos[0]
+        return "tracking_lost" if np.linalg.norm(s[:3] - p_d) > abort_m else None
+
+    abort_m = float(abort_tracking_error_m)
+    checks = (mission_complete, diverged, tracking_lost, aborted)
 
     def stop(t: float) -> str | None:
         for c in checks:
@@ -234,7 +245,8 @@ def run_flight(cfg: DictConfig, out_dir: Path, record: bool | None = None, extra
         taps.append(recorder)
     wall0 = time.perf_counter()
     try:
-        outcome = flight.runtime.run(flight.nodes, stop_when(flight, control), taps)
+        stop = stop_when(flight, control, typed.run.abort_tracking_error_m)
+        outcome = flight.runtime.run(flight.nodes, stop, taps)
     finally:
         counts = recorder.close() if recorder is not None else {}
     wall = time.perf_counter() - wall0

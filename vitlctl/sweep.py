@@ -43,6 +43,7 @@ def job_rows(sweep_dir: Path) -> list[dict[str, Any]]:
         if mpath.is_file():
             m = json.loads(mpath.read_text())
             row["status"] = m.get("stop_reason", "done")
+            row["duration_s"] = m.get("duration_s")
             for part, q, col in METRIC_COLUMNS:
                 row[col] = m[part][q]["mae"] if m.get(part) else None
             cons = m.get("consistency")
@@ -72,13 +73,13 @@ def write_summary(sweep_dir: Path, console: Console | None = None) -> Path:
     console = console or Console()
     table = Table(title=f"sweep summary: {sweep_dir}")
     metric_cols = [c for _, _, c in METRIC_COLUMNS] + ["nees_mean", "fixes_applied"]
-    override_keys = [k for k in keys if k not in metric_cols and k not in ("job", "overrides", "status")]
+    override_keys = [k for k in keys if k not in metric_cols and k not in ("job", "overrides", "status", "duration_s")]
     varying = [k for k in override_keys if len({str(r.get(k)) for r in rows}) > 1] or override_keys[:1]
-    shown = ["job", *varying, "status", *[c for c in metric_cols if c in keys]]
+    shown = ["job", *varying, "status", *(["duration_s"] if "duration_s" in keys else []), *[c for c in metric_cols if c in keys]]
     short = {c: c.replace("_mae", "").replace("_m", " m").replace("_mps", " m/s").replace("_deg", " deg") for c in metric_cols}
     short.update({"est_pos_mae_m": "est pos m", "est_vel_mae_mps": "est vel m/s", "est_att_mae_deg": "est att deg",
                   "ctl_pos_mae_m": "ctl pos m", "ctl_vel_mae_mps": "ctl vel m/s", "ctl_att_mae_deg": "ctl att deg",
-                  "nees_mean": "NEES", "fixes_applied": "fixes"})
+                  "nees_mean": "NEES", "fixes_applied": "fixes", "duration_s": "flown s"})
     for k in shown:
         table.add_column(short.get(k, k), justify="right")
     for r in rows:
@@ -87,7 +88,8 @@ def write_summary(sweep_dir: Path, console: Console | None = None) -> Path:
             v = r.get(k, "")
             if k == "status" and v == "mission_complete":
                 v = "ok"
-            cells.append(f"{v:.4f}" if isinstance(v, float) else str(v))
+            cells.append(f"{v:.1f}" if k == "duration_s" and isinstance(v, float) else
+                         f"{v:.4f}" if isinstance(v, float) else str(v))
         table.add_row(*cells)
     table.caption = "MAE per run (est: estimate vs truth, ctl: desired vs truth)"
     console = Console(width=max(console.width, 150)) if console.width < 150 else console
