@@ -336,5 +336,5 @@ def test_fly_gui_hook_paces_unless_the_user_set_it():
     assert not user_set(["+mission=outback", "gui=true"], "runtime.pace")
     assert user_set(["gui=true", "runtime.pace=0"], "runtime.pace")
     assert gui_overrides(["+mission=outback", "gui=true", "runtime.pace=2", "estimator=truth"]) == ["estimator=truth"]
-    with pytest.raises(Exception, match="gui: the GUI watches the simulated-time flight's stream"):
-        load(["gui=true", "runtime=realtime"])
+    _, typed = load(["gui=true", "runtime=realtime"])  # a real-time flight is watched over its ZeroMQ stream
+    assert typed.gui and not hasattr(typed.runtime, "pace")

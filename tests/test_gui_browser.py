@@ -7,6 +7,7 @@ from the Mission tab and sees its state change, and replays a recorded run
 screenshots stay in ``runs/gui_test/<time>/`` as artefacts.
 """
 
+import json
 import time
 from datetime import datetime
 from pathlib import Path
@@ -177,3 +178,67 @@ def test_replay_loads_a_recorded_run(browser, artefacts, recorded_run):
         page.close()
     finally:
         app.stop()
+
+
+def test_live_gui_watches_a_realtime_flight_and_lands_it(browser, artefacts):
+    """``vitlctl fly runtime=realtime gui=true``: the GUI is fed over the processes' ZeroMQ stream, and its
+    Land button brings the real-time flight down (through the supervisor to the flight computer)."""
+    import re
+    import socket
+    import subprocess
+    import sys
+
+    from conftest import free_base_port
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        gui_port = s.getsockname()[1]
+    run = artefacts / "realtime-flight"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "vitlctl.cli", "fly", "perception=oracle", "+mission=hover", "mission.hover_s=120",
+         "runtime=realtime", "runtime.show_status=false", f"runtime.base_port={free_base_port()}", "gui=true",
+         "viewer.keep_open=false", f"viewer.port={gui_port}", f"hydra.run.dir={run}"],
+        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )
+    try:
+        url = f"http://127.0.0.1:{gui_port}"
+
+        def serving():
+            import urllib.request
+
+            try:
+                with urllib.request.urlopen(url, timeout=2) as r:
+                    return r.status == 200
+            except OSError:
+                assert proc.poll() is None, "the flight exited before its GUI served"
+                return False
+
+        _wait(serving, 60, "the GUI to serve")
+        page = _open(browser, url)
+        page.get_by_role("tab", name="Live").click()
+        fixes = page.get_by_text(re.compile(r"Hz, delay"))
+
+        def fixes_seen():
+            m = re.search(r"(\d+) fixes", fixes.inner_text()) if fixes.count() else None
+            return m is not None and int(m.group(1)) >= 10
+
+        _wait(fixes_seen, 90, "ten vision fixes from the real-time instances in the live panel")
+        _wait(lambda: "hover" in page.get_by_text("mission phase").locator("xpath=..").inner_text(), 30, "the hover")
+        _scene_pixels(page, artefacts / "realtime-live.png")
+        page.get_by_role("tab", name="Mission").click()
+        state = page.get_by_text("mission state:")
+        _wait(lambda: "running" in state.inner_text(), 20, "the mission state to say running")
+        page.get_by_role("button", name="Land").click()
+        page.get_by_role("tab", name="Live").click()
+        _wait(lambda: "land" in page.get_by_text("mission phase").locator("xpath=..").inner_text(), 60, "the landing")
+        out, _ = proc.communicate(timeout=90)
+        page.close()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 0, out[-2000:]
+    m = json.loads((run / "metrics.json").read_text())
+    assert m["stop_reason"] == "mission_complete" and m["duration_s"] < 100.0  # landed when asked, not after 120 s
+    # fixes flowed the whole time (5 Hz commanded; Chromium's software WebGL shares the two cores with the flight)
+    assert m["timing"]["vision_rate_hz"] > 2.0

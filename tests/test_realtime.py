@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import zmq
 
+from conftest import free_base_port
 from vitlctl import messages
 from vitlctl.config import compose, validate
 from vitlctl.core.scheduling import GridScheduler
@@ -166,29 +167,7 @@ def test_non_loopback_needs_curve_keys():
     ctx.term()
 
 
-def free_base_port():
-    """A base port whose slots (base .. base + 20) are all free on 127.0.0.1."""
-    import random
-    import socket
-
-    for _ in range(100):
-        base = random.randrange(20000, 30000, 32)
-        try:
-            socks = []
-            for port in range(base, base + 21):
-                s = socket.socket()
-                socks.append(s)
-                s.bind(("127.0.0.1", port))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free port range")
-
-
-def vitlctl_children():
+def vitlctl_children(mark: str = "realtime"):
     out = subprocess.run(["pgrep", "-f", "multiprocessing.spawn"], capture_output=True, text=True).stdout.split()
     mine = []
     for pid in out:
@@ -196,7 +175,7 @@ def vitlctl_children():
             cmd = open(f"/proc/{pid}/environ", "rb").read()
         except OSError:
             continue
-        if b"VITLCTL_TEST_MARK=realtime" in cmd:
+        if f"VITLCTL_TEST_MARK={mark}\0".encode() in cmd + b"\0":
             mine.append(pid)
     return mine
 
@@ -222,3 +201,91 @@ def test_realtime_flight_survives_a_killed_instance_and_leaves_nothing_behind(tm
     assert m["control"]["position"]["mae"] < 0.6  # robustness, not accuracy: the accuracy figures come from fly and bench
     assert json.loads((tmp_path / "metrics.json").read_text())["timing"] == tm
     assert vitlctl_children() == []
+
+
+def test_realtime_flight_feeds_taps_and_obeys_the_operators_land(tmp_path, monkeypatch):
+    """What the GUI needs from a real-time flight: every published message through a tap, and Land."""
+    from collections import Counter
+
+    from vitlctl.gui.tap import MessageBuffer
+    from vitlctl.pipeline import FlightControl, run_flight_realtime
+
+    monkeypatch.setenv("VITLCTL_TEST_MARK", "realtime")
+    cfg = compose(["perception=oracle", "+mission=hover", "mission.hover_s=120", "runtime=realtime",
+                   "runtime.show_status=false", f"runtime.base_port={free_base_port()}"])
+    typed = validate(cfg)
+    control = FlightControl()
+    buffer = MessageBuffer(100000)
+    seen: Counter = Counter()
+    land_at = 8.0
+
+    def operator(topic, msg, t_arrival):
+        seen[topic] += 1
+        if topic == "truth" and msg.t >= land_at and seen["land"] == 0:
+            seen["land"] += 1
+            control.land()
+
+    result = run_flight_realtime(typed, tmp_path, taps=(buffer, operator), control=control)
+    m = result.metrics
+    assert m["stop_reason"] == "mission_complete"
+    # not the 120 s hover: it finished the climb, hovered and came down when asked (the sim lands in the same time)
+    assert land_at < m["duration_s"] < land_at + 15.0
+    events = [msg for topic, msg, _ in buffer.drain() if topic == "events"]
+    assert any(e.kind == "land_requested" for e in events)
+    # the tap saw the stream the recorder logged: 200 Hz truth, 5 Hz fixes, rendered frames
+    assert seen["truth"] > 0.9 * 200 * m["duration_s"]
+    assert 0.8 * 5 * m["duration_s"] - 5 < seen["fix"] <= 5 * m["duration_s"] + 2
+    assert buffer.latest_image is not None and buffer.latest_image[0].pixels.shape == (480, 640, 3)
+    assert vitlctl_children() == []
+
+
+def test_realtime_flight_abort_stops_it_as_aborted(tmp_path, monkeypatch):
+    from vitlctl.pipeline import FlightControl, run_flight_realtime
+
+    monkeypatch.setenv("VITLCTL_TEST_MARK", "realtime")
+    cfg = compose(["perception=oracle", "+mission=hover", "mission.hover_s=120", "runtime=realtime",
+                   "runtime.show_status=false", f"runtime.base_port={free_base_port()}"])
+    control = FlightControl()
+
+    def operator(topic, msg, t_arrival):
+        if topic == "truth" and msg.t >= 6.0:
+            control.abort()
+
+    m = run_flight_realtime(validate(cfg), tmp_path, taps=(operator,), control=control).metrics
+    assert m["stop_reason"] == "aborted" and m["duration_s"] < 10.0
+    assert (tmp_path / "flight.mcap").stat().st_size > 100_000  # the log holds what was flown
+    assert vitlctl_children() == []
+
+
+def test_sigkill_of_the_supervisor_takes_its_processes_down_and_the_log_is_finished(tmp_path):
+    """The supervisor killed outright (no Ctrl-C, no cleanup): every child still exits and the recorder closes
+    the MCAP properly, so it reads without recovery."""
+    import os
+    import signal
+    import sys
+    import time
+
+    from conftest import REPO
+    from vitlctl.records import read_topics
+
+    env = dict(os.environ, VITLCTL_TEST_MARK="realtime-orphans", PYTHONWARNINGS="ignore")
+    run = tmp_path / "run"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "vitlctl.cli", "fly", "perception=oracle", "+mission=hover", "mission.hover_s=60",
+         "runtime=realtime", "runtime.show_status=false", f"runtime.base_port={free_base_port()}",
+         f"hydra.run.dir={run}"], cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )
+    log = run / "flight.mcap"
+    t0 = time.monotonic()
+    while not (log.is_file() and log.stat().st_size > 300_000):
+        assert proc.poll() is None and time.monotonic() - t0 < 120, "the flight did not start logging"
+        time.sleep(0.2)
+    assert len(vitlctl_children("realtime-orphans")) >= 5  # plant, ground, 2 instances, fc, recorder
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    t0 = time.monotonic()
+    while vitlctl_children("realtime-orphans") and time.monotonic() - t0 < 20:
+        time.sleep(0.2)
+    assert vitlctl_children("realtime-orphans") == []
+    truth = read_topics(log, ["truth"])["truth"]  # a finished file: no recover=True needed
+    assert truth["t"][-1] - truth["t"][0] > 1.0

@@ -84,6 +84,25 @@ def test_land_after_finishes_the_move_then_lands_smoothly(outback):
     assert landed.duration_s < traj.duration_s - 30.0  # the return leg is dropped
 
 
+def test_land_during_a_hover_lands_now_not_after_the_hover(outback):
+    from vitlctl.core.trajectory import land_after
+
+    cfg, traj = outback
+    hover = next(s for s in traj.segments if s.phase == "hover" and s.duration_s > 2.0)
+    t_req = hover.t0 + 0.5
+    landed = land_after(traj, t_req, 0.3, 1.0, cfg.vehicle.gear_height_m, hover_s=1.0)
+    cut = landed.segments[traj.segments.index(hover)]
+    assert cut.phase == "hover" and np.isclose(cut.t1, t_req)
+    assert [s.phase for s in landed.segments][-2:] == ["hover", "land"] and np.isclose(landed.segments[-2].t0, t_req)
+    t = np.linspace(0, landed.duration_s, 4000)
+    a, b = traj.sample(t[t <= t_req]), landed.sample(t[t <= t_req])
+    assert np.allclose(a.pos, b.pos)  # identical up to the request
+    for seg in landed.segments[1:]:  # and smooth through snap at every joint
+        a, b = landed.sample([seg.t0 - 1e-7]), landed.sample([seg.t0 + 1e-7])
+        assert np.abs(a.vel - b.vel).max() < 1e-4 and np.abs(a.snap - b.snap).max() < 1e-3
+    assert np.isclose(landed.segments[-1].t0, t_req + 1.0)  # the descent starts after the 1 s settling hover
+
+
 def test_land_request_in_flight(tmp_path):
     from vitlctl.config import compose
     from vitlctl.pipeline import FlightControl, run_flight

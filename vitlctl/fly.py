@@ -9,7 +9,7 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 from rich.console import Console
 
-from vitlctl.config import CONF_DIR, VERSION_BASE, ensure_registered
+from vitlctl.config import CONF_DIR, VERSION_BASE, ConfigError, ensure_registered
 from vitlctl.evaluation import print_table
 from vitlctl.pipeline import run_flight
 
@@ -18,12 +18,16 @@ def task(cfg: DictConfig) -> dict:
     """Fly the composed config into Hydra's output dir; returns the metrics."""
     ensure_registered()
     out_dir = Path(HydraConfig.get().runtime.output_dir)
-    if cfg.gui:  # the web GUI beside the flight, fed through a bus tap (vitlctl.gui.cli)
-        from vitlctl.gui.cli import fly_with_gui
+    try:
+        if cfg.gui:  # the web GUI beside the flight, fed through a bus tap (vitlctl.gui.cli)
+            from vitlctl.gui.cli import fly_with_gui
 
-        result = fly_with_gui(cfg, out_dir, list(HydraConfig.get().overrides.task))
-    else:
-        result = run_flight(cfg, out_dir)
+            result = fly_with_gui(cfg, out_dir, list(HydraConfig.get().overrides.task))
+        else:
+            result = run_flight(cfg, out_dir)
+    except ConfigError as exc:  # found only at launch (a port in use): one line, as the start-up checks
+        Console(stderr=True).print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
+        raise SystemExit(2) from None
     console = Console()
     m = result.metrics
     if cfg.run.print_table and m["estimation"] is not None:

@@ -161,11 +161,14 @@ class FlightControl:
 
     def __init__(self):
         self.abort_requested = False
+        self.land_requested = False  # for a real-time flight: the supervisor forwards it to the flight computer
         self.flight: Flight | None = None
 
     def land(self) -> None:
         if self.flight is not None:
             self.flight.mission.request_land()
+        else:
+            self.land_requested = True
 
     def abort(self) -> None:
         self.abort_requested = True
@@ -233,7 +236,7 @@ def run_flight(cfg: DictConfig, out_dir: Path, record: bool | None = None, extra
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
     if isinstance(typed.runtime, RealtimeRuntimeConfig):
-        return run_flight_realtime(typed, out_dir)
+        return run_flight_realtime(typed, out_dir, taps=extra_taps, control=control)
     flight = build_flight(typed)
     if control is not None:
         control.flight = flight
@@ -282,17 +285,28 @@ def run_flight(cfg: DictConfig, out_dir: Path, record: bool | None = None, extra
     return FlightResult(metrics, out_dir, counts)
 
 
-def run_flight_realtime(typed: VitlConfig, out_dir: Path, kill_instance_at: tuple[int, float] | None = None) -> FlightResult:
-    """The flight as OS processes on the wall clock; evaluated from its MCAP like any other run."""
+def run_flight_realtime(typed: VitlConfig, out_dir: Path, kill_instance_at: tuple[int, float] | None = None,
+                        taps: tuple = (), control: FlightControl | None = None) -> FlightResult:
+    """The flight as OS processes on the wall clock; evaluated from its MCAP like any other run.
+
+    ``taps`` see every message the processes publish (as the recorder does), from a
+    subscriber thread of this process; ``control`` carries the operator's Land and Abort.
+    """
     from rich.console import Console
 
     from vitlctl.records import read_topics
     from vitlctl.runtime.realtime import Supervisor
 
+    from vitlctl.runtime.realtime import ports_in_use
+
     build_flight(typed)  # every config error surfaces here, before a process starts
+    busy = ports_in_use(typed.runtime, typed.scheduling.instances)
+    if busy:
+        raise ConfigError(f"runtime.base_port: port{'s' if len(busy) > 1 else ''} {', '.join(busy)} already in use (another real-time run?); "
+                          f"pick another base, e.g. runtime.base_port={typed.runtime.base_port + 100}")
     console = Console() if typed.runtime.show_status else None
     wall0 = time.perf_counter()
-    info = Supervisor(typed, out_dir, console).run(kill_instance_at=kill_instance_at)
+    info = Supervisor(typed, out_dir, console).run(kill_instance_at=kill_instance_at, taps=taps, control=control)
     wall = time.perf_counter() - wall0
     topics = read_topics(out_dir / "flight.mcap", ["truth", "estimate", "desired", "command", "estimate_cov", "fix", "dkf"])
     missing = [k for k in ("truth", "estimate", "desired", "command") if k not in topics]

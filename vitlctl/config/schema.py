@@ -237,13 +237,9 @@ class VitlConfig:
     ship: ShipConfig = field(default_factory=ShipConfig)
     run: RunConfig = field(default_factory=RunConfig)
     seed: int = fld(0, "seed of every random generator in the run (each component derives its own stream)", ge=0)
-    gui: bool = fld(False, "open the web GUI (viser) beside the flight, paced to the wall clock unless runtime.pace is set")
+    gui: bool = fld(False, "open the web GUI (viser) beside the flight (a simulated one is paced to the wall clock "
+                           "unless runtime.pace is set; a real-time one is watched over its ZeroMQ stream)")
     viewer: ViewerConfig = field(default_factory=ViewerConfig)
-
-    def check(self) -> list[str]:
-        if self.gui and isinstance(self.runtime, RealtimeRuntimeConfig):
-            return ["gui: the GUI watches the simulated-time flight's stream; runtime=realtime is not supported yet"]
-        return []
 
 
 # Schemas that YAML options extend, by group.

@@ -131,11 +131,16 @@ def land_after(traj: Trajectory, t: float, climb_speed_mps: float, accel_limit_m
 
     What a "land now" request flies: the current move finishes (so the
     desired path stays smooth through snap), the rest of the mission is dropped.
+    A hover (or the idle wait) moves nothing, so it ends at ``t`` instead of
+    running out: a Land during a long hover lands now.
     """
     idx = int(traj.segment_index(np.array([t]))[0])
     if idx >= len(traj.segments) or traj.segments[idx].phase in ("land",):
         return traj
     keep = list(traj.segments[: idx + 1])
+    seg = keep[-1]
+    if seg.start == seg.end and t < seg.t1:  # at rest: every derivative is zero, so cutting it here stays smooth
+        keep[-1] = Segment(seg.phase, seg.t0, max(0.0, t - seg.t0), seg.start, seg.end)
     here = keep[-1].end
     t1 = keep[-1].t1
     if hover_s > 0:

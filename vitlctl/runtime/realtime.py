@@ -97,6 +97,22 @@ def endpoints(cfg: RealtimeRuntimeConfig, instances: int) -> dict[str, str]:
     return eps
 
 
+def ports_in_use(cfg: RealtimeRuntimeConfig, instances: int) -> list[str]:
+    """The endpoints whose TCP port something on this machine already holds (another real-time run)."""
+    import socket
+
+    busy = []
+    for name, ep in endpoints(cfg, instances).items():
+        host, _, port = ep.removeprefix("tcp://").rpartition(":")
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sk:
+            sk.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as ZeroMQ binds: only a live listener blocks
+            try:
+                sk.bind((host, int(port)))
+            except OSError:
+                busy.append(f"{port} ({name})")
+    return busy
+
+
 class RealtimeRuntime:
     """Builds nothing itself: ``vitlctl.pipeline`` hands it the typed config to run as processes."""
 
@@ -502,7 +518,13 @@ def run_fc(spec: ProcessSpec) -> None:
             if hasattr(estimator, "summary"):
                 vals["estimator"] = estimator.summary()
             _status(pub, clock, "fc", vals)
-            if _stop_requested(control):
+            stop = False
+            for _topic, cm in control.drain():
+                if cm.kind == "stop":
+                    stop = True
+                elif cm.kind == "land":  # the operator's Land: finish the move, hover, land there
+                    mission.request_land()
+            if stop:
                 break
     ctx.destroy(linger=200)
 
@@ -542,7 +564,26 @@ def run_recorder(spec: ProcessSpec) -> None:
 # --------------------------------------------------------------------------- supervisor
 
 
+def _exit_on_term(signum, frame):
+    raise SystemExit(0)  # unwinds: the recorder's finally still finishes the MCAP file
+
+
+def _die_with_supervisor() -> None:
+    """SIGTERM this process when its supervisor dies, even by SIGKILL (Linux ``PR_SET_PDEATHSIG``): no orphans."""
+    signal.signal(signal.SIGTERM, _exit_on_term)
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM))  # 1 = PR_SET_PDEATHSIG
+    except (OSError, AttributeError):  # not Linux: the supervisor's own shutdown is what stops us
+        pass
+    parent = mp.parent_process()
+    if parent is not None and os.getppid() != parent.pid:  # it died before the request took effect
+        raise SystemExit(0)
+
+
 def _child_main(target: str, spec: ProcessSpec) -> None:
+    _die_with_supervisor()
     try:
         globals()[target](spec)
     except Exception:  # noqa: BLE001 - a child's crash is reported by the supervisor, with its traceback in the log
@@ -558,6 +599,43 @@ class Supervised:
     spec: ProcessSpec
     proc: Any = None
     restarts: int = 0
+
+
+class _TapFeed:
+    """A thread that subscribes to the processes and hands every message to taps (the GUI's buffer)."""
+
+    def __init__(self, ctx, eps: list[str], keys, clock: _Clock, taps):
+        import threading
+
+        self._args = (ctx, eps, keys)
+        self.clock = clock
+        self.taps = tuple(taps)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="vitl-tap-feed", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        from vitlctl.transport import Subscriber
+
+        ctx, eps, keys = self._args
+        sub = Subscriber(ctx, eps, [""], keys, hwm=20000)
+        try:
+            while not self._stop.is_set():
+                m = sub.recv(timeout_ms=100)
+                if m is None:
+                    continue
+                topic, msg = m
+                if topic.startswith("status.") or topic == "control":
+                    continue
+                now = self.clock.now()
+                for tap in self.taps:
+                    tap(topic, msg, now)
+        finally:
+            sub.close()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5.0)
 
 
 class Supervisor:
@@ -579,8 +657,14 @@ class Supervisor:
         s.proc = self.ctx_mp.Process(target=_child_main, args=(s.target, s.spec), name=f"vitlctl-{s.name}", daemon=False)
         s.proc.start()
 
-    def run(self, kill_instance_at: tuple[int, float] | None = None) -> dict:
-        """Fly; returns the supervisor's counters (restarts, stop reason).  ``kill_instance_at`` is for tests."""
+    def run(self, kill_instance_at: tuple[int, float] | None = None, taps: tuple = (), control=None) -> dict:
+        """Fly; returns the supervisor's counters (restarts, stop reason).  ``kill_instance_at`` is for tests.
+
+        ``taps`` are called with every message the processes publish (a subscriber
+        thread; a slow tap only delays that thread, never a flight process);
+        ``control`` (a ``FlightControl``) is polled for Land (sent to the flight
+        computer) and Abort (the flight stops as ``aborted``).
+        """
         import zmq
 
         from vitlctl.messages import Event
@@ -604,6 +688,8 @@ class Supervisor:
         for s in self.children.values():
             s.spec.t0 = t0  # a restarted instance joins the running clock
         clock = _Clock(t0)
+        feed = _TapFeed(ctx, [ep for n, ep in self.eps.items() if n != "recorder"], keys,
+                        clock, taps) if taps else None
         reason = "max_duration"
         live = None
         if self.rt.show_status and self.console is not None:
@@ -627,10 +713,15 @@ class Supervisor:
                         self.status[msg.role] = msg.values
                     elif topic == "events" and msg.kind == "mission_complete":
                         reason = "mission_complete"
-                if reason == "mission_complete" or interrupted[0] or now > self.rt.max_duration_s:
+                if control is not None and control.abort_requested:
+                    reason = "aborted"
+                if reason in ("mission_complete", "aborted") or interrupted[0] or now > self.rt.max_duration_s:
                     if interrupted[0]:
                         reason = "interrupted"
                     break
+                if control is not None and control.land_requested:
+                    control.land_requested = False
+                    ctl.send("control", Event(now, "land", "operator"))
                 if kill_instance_at is not None and not killed and now >= kill_instance_at[1]:
                     victim = self.children[f"instance-{kill_instance_at[0]}"]
                     os.kill(victim.proc.pid, signal.SIGKILL)
@@ -659,6 +750,8 @@ class Supervisor:
                 live.stop()
                 self.console.print()
             self._shutdown(ctl, clock)
+            if feed is not None:
+                feed.stop()
             ctx.destroy(linger=0)
         return {"stop_reason": reason, "restarts": {n: s.restarts for n, s in self.children.items() if s.restarts},
                 "events": self.events, "status": self.status}
