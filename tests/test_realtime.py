@@ -289,3 +289,27 @@ def test_sigkill_of_the_supervisor_takes_its_processes_down_and_the_log_is_finis
     assert vitlctl_children("realtime-orphans") == []
     truth = read_topics(log, ["truth"])["truth"]  # a finished file: no recover=True needed
     assert truth["t"][-1] - truth["t"][0] > 1.0
+
+
+def test_soak_reports_windows_and_trends_and_keeps_them_on_ctrl_c(tmp_path, monkeypatch):
+    from vitlctl.runtime.realtime import soak
+
+    monkeypatch.setenv("VITLCTL_TEST_MARK", "realtime")
+    cfg = compose(["perception=oracle", "+mission=hover", "mission.hover_s=60", "runtime=realtime",
+                   "runtime.show_status=false", f"runtime.base_port={free_base_port()}", "scheduling.rate_hz=5"])
+    seen = []
+
+    def progress(frac, window):
+        seen.append(window)
+        if len(seen) == 4:
+            raise KeyboardInterrupt  # what Ctrl-C raises in the measuring loop
+
+    r = soak(validate(cfg), 60.0, 2.0, tmp_path, progress=progress)
+    assert r["interrupted"] and len(r["windows"]) == 4
+    assert [w["t_end_s"] for w in r["windows"]] == sorted(w["t_end_s"] for w in r["windows"])
+    later = r["windows"][1:]  # the first window holds the start-up
+    assert all(4.0 <= w["frequency_hz"] <= 6.0 for w in later), later
+    assert all(0.0 < w["delay_mean_s"] < 1.0 for w in later)
+    assert all(np.isfinite(v) for v in r["trend_per_hour"].values())
+    assert sum(r["windows"][-1]["rss_mb"].values()) > 100  # every process's memory is read
+    assert vitlctl_children() == []

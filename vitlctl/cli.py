@@ -288,6 +288,8 @@ def soak(
                       f"{sum(v for v in w['rss_mb'].values() if v == v):.0f}")
     console.print(table)
     tr = result["trend_per_hour"]
+    if result["interrupted"]:
+        console.print(f"interrupted after {len(result['windows'])} windows: the figures cover those", highlight=False)
     console.print(f"trend per hour: rate {tr['frequency_hz']:+.4f} Hz, delay {tr['delay_mean_s']:+.4f} s, "
                   f"memory {tr['rss_total_mb']:+.1f} MB", highlight=False)
     out = json_path or (run_dir / "soak.json")

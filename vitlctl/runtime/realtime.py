@@ -947,32 +947,36 @@ def soak(typed_cfg, duration_s: float, window_s: float, run_dir: Path, progress=
     accumulates.
     """
     windows = []
+    interrupted = False
     with _Stream(typed_cfg, run_dir, with_fc=True) as st:
         caps, arrivals = [], []
         w_start = 0.0
-        while st.clock.now() < duration_s:
-            m = st.fixes.recv(timeout_ms=50)
-            now = st.clock.now()
-            if m is not None:
-                caps.append(m[1].t)
-                arrivals.append(now)
-            if now - w_start >= window_s:
-                st.poll_status()
-                arr = np.asarray(arrivals)
-                d = arr - np.asarray(caps) if arr.size else np.zeros(0)
-                inst = [st.sup.status.get(f"instance-{k}", {}) for k in range(st.n)]
-                windows.append({
-                    "t_end_s": now,
-                    "frequency_hz": float(arr.size / (now - w_start)),
-                    "delay_mean_s": float(d.mean()) if d.size else float("nan"),
-                    "delay_p95_s": float(np.percentile(d, 95)) if d.size else float("nan"),
-                    "dropped_total": int(sum(i.get("dropped", 0) for i in inst)),
-                    "rss_mb": st.rss_mb(),
-                })
-                caps, arrivals = [], []
-                w_start = now
-                if progress is not None:
-                    progress(min(1.0, now / duration_s), windows[-1])
+        try:
+            while st.clock.now() < duration_s:
+                m = st.fixes.recv(timeout_ms=50)
+                now = st.clock.now()
+                if m is not None:
+                    caps.append(m[1].t)
+                    arrivals.append(now)
+                if now - w_start >= window_s:
+                    st.poll_status()
+                    arr = np.asarray(arrivals)
+                    d = arr - np.asarray(caps) if arr.size else np.zeros(0)
+                    inst = [st.sup.status.get(f"instance-{k}", {}) for k in range(st.n)]
+                    windows.append({
+                        "t_end_s": now,
+                        "frequency_hz": float(arr.size / (now - w_start)),
+                        "delay_mean_s": float(d.mean()) if d.size else float("nan"),
+                        "delay_p95_s": float(np.percentile(d, 95)) if d.size else float("nan"),
+                        "dropped_total": int(sum(i.get("dropped", 0) for i in inst)),
+                        "rss_mb": st.rss_mb(),
+                    })
+                    caps, arrivals = [], []
+                    w_start = now
+                    if progress is not None:
+                        progress(min(1.0, now / duration_s), windows[-1])
+        except KeyboardInterrupt:  # Ctrl-C: keep the windows measured so far
+            interrupted = True
 
     def trend(values):
         t = np.array([w["t_end_s"] for w in windows]) / 3600.0
@@ -984,6 +988,7 @@ def soak(typed_cfg, duration_s: float, window_s: float, run_dir: Path, progress=
         "commanded_rate_hz": float(typed_cfg.scheduling.rate_hz),
         "instances": int(typed_cfg.scheduling.instances),
         "duration_s": duration_s,
+        "interrupted": interrupted,
         "window_s": window_s,
         "windows": windows,
         "trend_per_hour": {
