@@ -313,3 +313,33 @@ def test_soak_reports_windows_and_trends_and_keeps_them_on_ctrl_c(tmp_path, monk
     assert all(np.isfinite(v) for v in r["trend_per_hour"].values())
     assert sum(r["windows"][-1]["rss_mb"].values()) > 100  # every process's memory is read
     assert vitlctl_children() == []
+
+
+def test_the_tap_feed_hands_every_message_to_each_tap_and_survives_a_failing_one():
+    import time
+
+    from vitlctl.runtime.realtime import _Clock, _TapFeed
+
+    ctx = zmq.Context()
+    ep = f"tcp://127.0.0.1:{free_base_port()}"
+    pub = Publisher(ctx, ep)
+    got = []
+
+    def broken(topic, msg, t):
+        raise RuntimeError("a viewer bug")
+
+    feed = _TapFeed(ctx, [ep], None, _Clock(time.monotonic()), (broken, lambda topic, msg, t: got.append((topic, msg.t))))
+    try:
+        time.sleep(0.5)  # the subscription reaches the publisher (PUB/SUB drops what is sent before)
+        for k in range(50):
+            pub.send("events", messages.Event(0.01 * k, "phase", f"step {k}"))
+            pub.send("status.fc", messages.Status(0.01 * k, "fc", {}))  # status is the supervisor's, not a tap's
+        t0 = time.monotonic()
+        while len(got) < 50 and time.monotonic() - t0 < 5.0:
+            time.sleep(0.05)
+    finally:
+        feed.stop()
+        pub.close()
+        ctx.destroy(linger=0)
+    assert got == [("events", 0.01 * k) for k in range(50)]
+    assert feed.delivered == 50 and feed.tap_errors == 50

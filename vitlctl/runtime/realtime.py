@@ -610,6 +610,8 @@ class _TapFeed:
         self._args = (ctx, eps, keys)
         self.clock = clock
         self.taps = tuple(taps)
+        self.delivered = 0
+        self.tap_errors = 0  # a tap that raised is counted and logged once; the feed and the flight go on
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="vitl-tap-feed", daemon=True)
         self._thread.start()
@@ -628,8 +630,16 @@ class _TapFeed:
                 if topic.startswith("status.") or topic == "control":
                     continue
                 now = self.clock.now()
+                self.delivered += 1
                 for tap in self.taps:
-                    tap(topic, msg, now)
+                    try:
+                        tap(topic, msg, now)
+                    except Exception:  # noqa: BLE001 - a viewer's bug must not blind the others
+                        self.tap_errors += 1
+                        if self.tap_errors == 1:
+                            import logging
+
+                            logging.getLogger(__name__).exception("a tap of the real-time stream raised (counted)")
         finally:
             sub.close()
 
