@@ -61,3 +61,16 @@ def test_seed_reproducibility(tmp_path):
     c = run_flight(compose(["perception=oracle", "+mission=hover", "mission.hover_s=1", "run.record=false", "seed=7"]), tmp_path / "c").metrics
     assert a["estimation"] == b["estimation"] and a["control"] == b["control"]
     assert a["estimation"] != c["estimation"]
+
+
+@pytest.mark.parametrize("abort_m, reason", [(3.0, "tracking_lost"), (0.0, "diverged")])
+def test_a_vehicle_blown_away_is_stopped(tmp_path, abort_m, reason):
+    """A 500 N upward force no controller can hold: the safety pilot takes over 3 m off the path, or, with that
+    off, the run stops once the state leaves any sane range."""
+    from vitlctl.config import compose
+    from vitlctl.pipeline import run_flight
+
+    cfg = compose(["perception=oracle", "+mission=hover", "mission.hover_s=30", "estimator=truth", "run.record=false",
+                   "hardware.plant.disturbance_force_n=[0.0,0.0,500.0]", f"run.abort_tracking_error_m={abort_m}"])
+    m = run_flight(cfg, tmp_path).metrics
+    assert m["stop_reason"] == reason and m["duration_s"] < 30.0

@@ -186,28 +186,22 @@ def stop_when(flight: Flight, control: FlightControl | None = None, abort_tracki
 
     every = max(1, int(round(0.1 / flight.runtime.dt_s)))
     count = [0]
+    abort_m = float(abort_tracking_error_m)
 
-    def diverged(t: float) -> str | None:
+    def unsafe(t: float) -> str | None:
+        """The plant's state, checked at 10 Hz (plenty to stop a run that blew up or left its path)."""
         count[0] += 1
-        if count[0] % every:  # a 10 Hz check is plenty to stop a run that blew up
-            return None
         s = getattr(plant, "s", None)
-        if s is not None and not (np.abs(s[:18]).max() < 1e3):  # also catches NaN
+        if count[0] % every or s is None:
+            return None
+        if not (np.abs(s[:18]).max() < 1e3):  # also catches NaN
             return "diverged"
+        # the lab's safety pilot: a vehicle this far off its path is taken over, not flown on
+        if abort_m > 0.0 and np.linalg.norm(s[:3] - flight.mission.trajectory.sample([t]).pos[0]) > abort_m:
+            return "tracking_lost"
         return None
 
-    def tracking_lost(t: float) -> str | None:
-        # the lab's safety pilot: a vehicle this far off its path is taken over, not flown on (10 Hz check)
-        if abort_m <= 0.0 or count[0] % every:
-            return None
-        s = getattr(plant, "s", None)
-        if s is None:
-            return None
-        p_d = flight.mission.trajectory.sample([t]).pos[0]
-        return "tracking_lost" if np.linalg.norm(s[:3] - p_d) > abort_m else None
-
-    abort_m = float(abort_tracking_error_m)
-    checks = (mission_complete, diverged, tracking_lost, aborted)
+    checks = (mission_complete, unsafe, aborted)
 
     def stop(t: float) -> str | None:
         for c in checks:

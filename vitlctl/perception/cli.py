@@ -1,13 +1,5 @@
-"""Command functions of the pose estimator, registered by ``vitlctl/cli.py``::
-
-    from vitlctl.perception.cli import eval_perception_cmd, export_onnx_cmd, train_cmd
-    app.command("train")(train_cmd)
-    export_app = typer.Typer(no_args_is_help=True, help="Export models for deployment runtimes.")
-    export_app.command("onnx")(export_onnx_cmd)
-    app.add_typer(export_app, name="export")
-    eval_app = typer.Typer(no_args_is_help=True, help="Evaluate components on held-out data.")
-    eval_app.command("perception")(eval_perception_cmd)
-    app.add_typer(eval_app, name="eval")
+"""Command functions of the pose estimator (``train``, ``export onnx``, ``eval perception``), registered by
+``vitlctl/cli.py``.
 
 Bad input stops with one line and exit code 2.
 """
