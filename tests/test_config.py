@@ -75,6 +75,10 @@ def test_expand_sweep_is_the_cartesian_product():
         (["config", "runtime.dt_s=0.003"], "hardware.imu.rate_hz: 200.0 Hz is not a whole number of runtime ticks"),
         (["fly", "+mission=hover", "controller.kx=[1,2]"], "controller.kx: needs 3 values"),
         (["fly", "-m", "+mission=hover", "vehicle.mass_kg=1,-2"], "vehicle.mass_kg: must be > 0, got -2.0"),
+        # the filter's history must hold the latest fix the timing can produce (0.55 s +- jitter here)
+        (["fly", "+mission=outback", "estimator.tau_max_s=0.5"],
+         "estimator.tau_max_s: 0.5 s is shorter than the longest fix delay this configuration can produce (0.595 s"),
+        (["config", "perception=oracle", "perception.inference_jitter_s=0.05"], "set it to at least 0.76"),
     ],
 )
 def test_cli_bad_config_is_one_line_and_exit_2(cli, tmp_path, args, needle):

@@ -444,7 +444,7 @@ def test_each_rejection_class_is_counted_and_changes_nothing():
         for fx in fixes:
             out = f.fuse(fx)
             assert (out.status, out.reason) == ("rejected", reason)
-    expected = {k: len(v) for k, v in cases.items()} | {"not_started": 1}
+    expected = {k: 0 for k in REJECTION_CLASSES} | {k: len(v) for k, v in cases.items()} | {"not_started": 1}
     assert f.rejected == expected and set(f.rejected) == set(REJECTION_CLASSES)
     assert f.applied == 0
     assert np.array_equal(f.state, state) and np.array_equal(f.P, P)
@@ -502,3 +502,129 @@ def test_estimate_message_and_window_edge():
     assert f.fuse(make_fix(rng, f.t - 0.499)).applied
     t_hist = f.history()[0]
     assert t_hist[-1] - t_hist[0] >= 0.5
+
+
+# ---------------------------------------------------------------- reset after a gate lock-out
+
+
+def knock(f, d):
+    """Displace the filter's estimate (now and in its whole history) by the error-state vector ``d``, as a fault would."""
+    f._cur_s[:] = boxplus(f._cur_s, d)
+    for i in range(f._buf_s.shape[0]):
+        f._buf_s[i] = boxplus(f._buf_s[i], d)
+
+
+def knocked_flight(reset_gated_fixes, seed=40, bad_fixes=False, stop_after_reset=False):
+    """12 s moving, 5 Hz fixes 0.3 s late; at 4 s the filter is knocked 1 m off and 20 deg in heading.
+
+    With ``bad_fixes`` the fixes after the knock are instead wrong by 1-4 m and 2-12 deg at random (an
+    estimator outside what it knows), and the filter is not knocked.
+    """
+    rng = np.random.default_rng(seed)
+    run = Run(rng, 12.0, gyro_bias=True)
+    f = DelayedKalmanFilter(imu_noise=NOISE, T_BC=T_BC, default_fix_cov=FIX_COV, state0=run.state(0), P0=P0_DIAG,
+                            estimate_gyro_bias=True, tau_max_s=0.6, imu_rate_hz=RATE_HZ,
+                            reset_gated_fixes=reset_gated_fixes, reset_gated_s=1.0)
+    deliveries: dict[int, list] = {}
+    for t_c in np.arange(0.2, 11.5, 0.2) + 0.5 * H:
+        fx = make_fix(rng, t_c)
+        if bad_fixes and t_c > 4.0:
+            wrong = rng.uniform(1.0, 4.0) * rng.choice([-1.0, 1.0], 3)
+            fx = PoseMeasurement(fx.t, fx.p + wrong, fx.R @ so3.exp(np.radians(rng.uniform(2, 12, 3))), fx.cov, "test", 0)
+        deliveries.setdefault(int(math.ceil((t_c + 0.3) / H)), []).append(fx)
+    k_knock = int(4.0 * RATE_HZ)
+    d = np.zeros(15)
+    d[2] = np.radians(20.0)  # heading
+    d[3:6] = [0.6, -0.6, 0.53]  # 1 m
+    outcomes, errors = [], []
+    for k in range(len(run.t)):
+        outcomes.extend((run.t[k], o) for o in f.predict(run.imu(k)))
+        if k == k_knock and not bad_fixes:
+            knock(f, d)
+        for fx in deliveries.get(k, ()):
+            outcomes.append((run.t[k], f.fuse(fx)))
+        if stop_after_reset and f.resets:
+            break
+        e = dkf.state_error(run.state(k), f.state, 15)
+        errors.append((run.t[k], np.linalg.norm(e[3:6]), np.degrees(np.linalg.norm(e[0:3]))))
+    return f, outcomes, np.array(errors)
+
+
+def test_a_knocked_filter_is_locked_out_without_the_reset():
+    f, outcomes, err = knocked_flight(reset_gated_fixes=0)
+    after = [o for t, o in outcomes if o.t > 4.0]
+    assert len(after) > 30 and all(o.reason == "gate" for o in after)  # every fix gated, to the end
+    assert f.resets == 0 and err[-1, 1] > 0.9 and err[-1, 2] > 15.0  # still 1 m / 20 deg off
+
+
+def test_a_knocked_filter_resets_to_the_fix_and_recovers():
+    f, outcomes, err = knocked_flight(reset_gated_fixes=5)
+    resets = [(t, o) for t, o in outcomes if o.status == "reset"]
+    assert f.resets == 1 and len(resets) == 1
+    t_reset, o = resets[0]
+    gated = [x for t, x in outcomes if x.reason == "gate" and 4.0 < x.t < o.t]
+    assert len(gated) >= 4 and o.t - gated[0].t >= 1.0  # 5 consecutive gated fixes over >= 1 s, the last resets
+    assert 5.0 < t_reset < 6.5
+    # right after the reset: near the truth; then the filter converges and takes fixes again
+    at = err[np.searchsorted(err[:, 0], t_reset)]
+    assert at[1] < 0.5 and at[2] < 8.0, at  # from 1 m / 20 deg off to the fix (3 cm, 1.5 deg per axis) and its dead-reckoned 0.3 s
+    late = err[err[:, 0] > t_reset + 3.0]
+    assert late[:, 1].max() < 0.12 and late[:, 2].max() < 1.5, (late[:, 1].max(), late[:, 2].max())
+    assert all(x.applied for t, x in outcomes if x.t > t_reset + 0.5 and x.status != "deferred")
+    assert f.rejected["before_reset"] == 0 and f.counts()["resets"] == 1
+
+
+def test_scattered_wrong_fixes_never_reset_the_filter():
+    """Fixes 1-4 m and 2-12 deg wrong at random are all gated, but they never agree: no reset, the filter stays right."""
+    f, outcomes, err = knocked_flight(reset_gated_fixes=5, bad_fixes=True)
+    after = [o for t, o in outcomes if o.t > 4.0]
+    assert len(after) > 30 and all(o.reason == "gate" for o in after)
+    assert f.resets == 0
+    # 7.5 s of dead reckoning on the IMU (drifting as the filter's covariance says), not a jump to a wrong fix
+    assert err[-1, 1] < 1.0
+    e = dkf.state_error(Run(np.random.default_rng(40), 12.0, gyro_bias=True).state(-1), f.state, 15)
+    assert dkf.nees(e[3:6], f.P[3:6, 3:6]) < chi2.ppf(0.999, 3)
+
+
+def test_a_fix_captured_before_the_reset_is_rejected():
+    """A late fix from before the reset would be fused into the history the reset discarded: rejected."""
+    f, outcomes, err = knocked_flight(reset_gated_fixes=5, stop_after_reset=True)
+    t_reset = next(o.t for t, o in outcomes if o.status == "reset")
+    assert f.t - t_reset < 0.4  # still inside the window
+    fx = make_fix(np.random.default_rng(1), t_reset - 0.05)
+    state = f.state
+    out = f.fuse(PoseMeasurement(fx.t, fx.p, fx.R, fx.cov, "test", 0))
+    assert (out.status, out.reason) == ("rejected", "before_reset")
+    assert np.array_equal(f.state, state) and f.rejected["before_reset"] == 1
+    assert f.fuse(make_fix(np.random.default_rng(2), f.t - 0.01)).applied  # a fix after it goes in
+
+
+def test_the_first_fix_gets_the_checks_every_fix_gets():
+    """Before the filter has started, a fix with a NaN or non-positive-definite covariance (or a bad rotation)
+    is a counted rejection, not a crash; the next good fix starts the filter."""
+    from vitlctl.config import build, compose, validate
+    from vitlctl.pipeline import ship_pose
+    from vitlctl.scene.camera import Camera
+    from vitlctl.vehicle import Quadrotor
+
+    cfg = validate(compose(["+mission=hover"]))
+    node = build(cfg.estimator, vehicle=Quadrotor(cfg.vehicle), ship=ship_pose(cfg), period_s=0.005,
+                 camera=Camera.from_config(cfg.renderer.camera))
+    rng = np.random.default_rng(5)
+    good = make_fix(rng, 0.0)
+    nan_cov = FIX_COV.copy()
+    nan_cov[2, 2] = np.nan
+    not_pd = FIX_COV.copy()
+    not_pd[0, 0] = -1e-4
+    bad = [(nan_cov, good.R, "nonfinite"), (not_pd, good.R, "bad_covariance"),
+           (FIX_COV, np.diag([1.0, 1.0, -1.0]), "bad_rotation")]
+    for cov, R, _ in bad:
+        node.on_message("fix", PoseMeasurement(0.0, good.p, R, cov, "test", 0), 0.55)
+        assert node.filter is None
+    assert node.summary() == {"started": False, "rejected": {"nonfinite": 1, "bad_covariance": 1, "bad_rotation": 1}}
+    assert [(o.status, o.reason) for o in node._pending] == [("rejected", r) for _, _, r in bad]
+    node.on_message("fix", good, 0.6)
+    assert node.filter is not None
+    node.on_message("imu", ImuSample(0.6, np.zeros(3), np.array([0.0, 0.0, G])), 0.6)
+    summary = node.summary()
+    assert summary["started"] and summary["rejected"]["nonfinite"] == 1 and summary["rejected"]["bad_covariance"] == 1

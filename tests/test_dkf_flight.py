@@ -1,45 +1,81 @@
-"""The DKF flying the outback mission on delayed oracle fixes at the paper's worst case."""
+"""The DKF flying on delayed oracle fixes at the paper's worst case: over many seeds, and consistency that can fail.
 
+The Monte-Carlo flights are a shortened outback (3 m legs, 1 s hovers: 38 s of flight) so that three
+covariance scalings over 8 seeds each fit the suite; ``vitlctl bench accuracy`` flies the full mission.
+"""
+
+import numpy as np
 import pytest
 
+from vitlctl.accuracy import run_seeds, summarise
 from vitlctl.config import compose
-from vitlctl.evaluation import PAPER_MAE
+from vitlctl.evaluation import PAPER_MAE, consistency_of
 from vitlctl.pipeline import run_flight
+
+SHORT = ["+mission=outback", "mission.leg_length_m=3.0", "mission.hover_s=1.0", "perception=oracle"]
+SEEDS = list(range(8))
 
 
 @pytest.fixture(scope="module")
-def flights(tmp_path_factory):
+def monte_carlo():
+    """8 seeds each with the fixes' covariance as reported (honest), halved and doubled."""
     out = {}
-    for mode in ("delayed", "naive"):
-        cfg = compose(["perception=oracle", "+mission=outback", "estimator=dkf", "perception=oracle", f"estimator.mode={mode}",
-                       "run.record=false"])
-        out[mode] = run_flight(cfg, tmp_path_factory.mktemp(mode)).metrics
+    for scale in (1.0, 0.5, 2.0):
+        rows, series = run_seeds([*SHORT, f"perception.reported_cov_scale={scale}"], SEEDS, jobs=2)
+        out[scale] = summarise(rows, series)
     return out
 
 
-def test_worst_case_timing_is_what_the_paper_flew(flights):
-    tm = flights["delayed"]["timing"]
+@pytest.fixture(scope="module")
+def outback(tmp_path_factory):
+    out = {}
+    for mode in ("delayed", "naive"):
+        cfg = compose(["+mission=outback", "perception=oracle", f"estimator.mode={mode}", "run.record=false"])
+        out[mode] = run_flight(cfg, tmp_path_factory.mktemp(mode))
+    return out
+
+
+def test_worst_case_timing_is_what_the_paper_flew(outback):
+    tm = outback["delayed"].metrics["timing"]
     assert abs(tm["delay_mean_s"] - 0.55) < 0.01
     assert abs(tm["vision_rate_hz"] - 5.0) < 0.1
     assert tm["dropped"] <= 2
 
 
-def test_delayed_filter_beats_the_paper(flights):
-    m = flights["delayed"]
-    assert m["stop_reason"] == "mission_complete"
-    for q in ("position", "velocity", "attitude_deg"):
-        assert m["estimation"][q]["mae"] < PAPER_MAE["estimation"][q], (q, m["estimation"][q])
-        assert m["control"][q]["mae"] < PAPER_MAE["control"][q], (q, m["control"][q])
-    c = m["consistency"]
-    assert c["fixes_applied"] > 450 and c["rejected"]["gate"] <= 3
-    assert c["dof"] == 9 and c["nees_bounds95"][0] < 9 < c["nees_bounds95"][1]
-    assert c["nees_mean"] < 3 * 9  # near-consistent over a whole flight (correlated samples, model mismatch)
+def test_every_seed_completes_and_beats_the_paper(monte_carlo):
+    s = monte_carlo[1.0]
+    assert s["completion_rate"] == 1.0, s["stop_reasons"]
+    for key, part, q in (("est_pos_m", "estimation", "position"), ("est_vel_mps", "estimation", "velocity"),
+                         ("est_att_deg", "estimation", "attitude_deg"), ("ctl_pos_m", "control", "position"),
+                         ("ctl_vel_mps", "control", "velocity"), ("ctl_att_deg", "control", "attitude_deg")):
+        assert s["metrics"][key]["worst"] < PAPER_MAE[part][q], (key, s["metrics"][key])
+    assert s["metrics"]["filter_resets"]["worst"] == 0  # a healthy filter never needs its lock-out reset
 
 
-def test_naive_fusion_is_clearly_worse(flights):
-    d, n = flights["delayed"], flights["naive"]
+def test_monte_carlo_nees_passes_for_the_honest_covariance_and_fails_when_it_is_off_by_two(monte_carlo):
+    honest, over, under = (monte_carlo[k]["monte_carlo_nees"] for k in (1.0, 0.5, 2.0))
+    assert honest["runs"] == len(SEEDS) and honest["dof"] == 9 and honest["times"] > 500
+    assert honest["consistent"], honest
+    # fixes claiming half their true covariance: the filter is over-confident, its NEES far above the band
+    assert not over["consistent"] and over["anees_median"] > honest["band_per_time"][1], over
+    # ... twice their covariance: under-confident, below it
+    assert not under["consistent"] and under["anees_median"] < honest["band_per_time"][0], under
+    assert over["inside_fraction"] < 0.5 and under["inside_fraction"] < 0.5
+
+
+def test_one_flight_nees_bounds_count_its_correlated_samples(outback):
+    c = outback["delayed"].metrics["consistency"]
+    assert c["dof"] == 9 and c["samples"] > 1500
+    # 2,000 samples of a slowly changing error are worth far fewer independent ones: wider, honest bounds
+    assert 10 < c["effective_samples"] < 0.2 * c["samples"]
+    naive_bounds = consistency_of(np.full(c["samples"], 9.0))["nees_bounds95"]  # a constant series: no correlation
+    assert c["nees_bounds95"][1] - c["nees_bounds95"][0] > 3 * (naive_bounds[1] - naive_bounds[0])
+
+
+def test_naive_fusion_is_clearly_worse(outback, monte_carlo):
+    d, n = outback["delayed"].metrics, outback["naive"].metrics
     assert d["stop_reason"] == "mission_complete"
     # treating 0.55 s old fixes as current: the gate rejects them, the filter dead-reckons and the vehicle
     # leaves its path during the climb; the safety stop (run.abort_tracking_error_m, 3 m) ends the flight
     assert n["stop_reason"] == "tracking_lost" and n["duration_s"] < 30.0
-    assert n["estimation"]["position"]["mae"] > 3 * d["estimation"]["position"]["mae"]
+    assert n["estimation"]["position"]["mae"] > 3 * monte_carlo[1.0]["metrics"]["est_pos_m"]["worst"]

@@ -103,3 +103,58 @@ def test_allocation_matches_rotor_wrench(quad):
     f, m = dynamics.rotor_wrench(w, quad.kf, quad.km, quad.rotor_pos, quad.rotor_spin)
     fm = quad.alloc @ (quad.kf * w**2)
     assert np.allclose([f, *m], fm)
+
+
+def test_a_vehicle_resting_on_its_gear_does_not_turn_under_a_moment(quad):
+    """Spin-up on the deck: 95 % of hover thrust and +0.2 N m of roll.  The gear holds the pose, so the
+    attitude stays as it was and the gyro (the state's omega) reads 0 - the two agree.  (Before the gear
+    held the attitude, the free step turned the vehicle 1.43 deg in this second while omega read 0.)"""
+    sc, j, pos, spin = quad.packed
+    rest = quad.gear_height
+    r0 = so3.from_rpy(0.01, -0.02, 0.7)
+    s = dynamics.make_state(x=[0.3, -0.2, rest], rot=r0, rotors=np.full(4, quad.hover_rotor_speed))
+    thrusts = np.linalg.solve(quad.alloc, [0.95 * quad.cfg.mass_kg * G, 0.2, 0.0, 0.0])
+    w = quad.rotor_speeds_for(thrusts)
+    for _ in range(200):  # 1 s
+        s, ground = dynamics.step(s, w, 0.005, sc, j, quad.inertia_inv, pos, spin, np.zeros(3), 0.0)
+        assert ground and np.abs(s[15:18]).max() == 0.0
+    assert so3.angle(r0.T @ s[6:15].reshape(3, 3)) < 1e-12
+    assert np.abs(s[0:2] - [0.3, -0.2]).max() < 1e-12 and abs(s[2] - rest) < 1e-12
+
+
+def _integrate_gyro(t, gyro, i0, i1):
+    """R(t_i0)^T R(t_i1) from the gyro samples, trapezoid per step (as the filter integrates them)."""
+    r = np.eye(3)
+    for i in range(i0, i1):
+        r = r @ so3.exp(0.5 * (gyro[i] + gyro[i + 1]) * (t[i + 1] - t[i]))
+    return r
+
+
+@pytest.mark.parametrize("seed", [1])
+def test_the_gyro_sees_every_turn_of_the_plant_through_take_off_and_touchdown(seed, tmp_path):
+    """A flight with a noise-free IMU: the gyro integrated over spin-up and take-off, and over the approach,
+    touchdown and the rest on the deck, gives the plant's own rotation within 0.01 deg.  (Seed 1 turned
+    about 2 deg unseen on the deck before the gear held the attitude, and was lost after take-off.)"""
+    from vitlctl.pipeline import run_flight
+
+    cfg = compose(["+mission=hover", "mission.hover_s=2", "perception=oracle", "run.record=false", f"seed={seed}",
+                   "hardware.imu.gyro_noise_density=0", "hardware.imu.gyro_bias_walk=0",
+                   "hardware.imu.gyro_bias_init_std=0"])
+    rows = {"truth": [], "imu": []}
+    res = run_flight(cfg, tmp_path, extra_taps=(lambda topic, msg, t: rows[topic].append(msg) if topic in rows else None,))
+    assert res.metrics["stop_reason"] == "mission_complete"
+    truth = {m.t: m for m in rows["truth"]}
+    imu = [m for m in rows["imu"] if m.t in truth]
+    t = np.array([m.t for m in imu])
+    gyro = np.array([m.gyro for m in imu])
+    R = np.array([truth[m.t].R for m in imu])
+    grounded = np.array([truth[m.t].on_ground for m in imu])
+    lift = int(np.argmax(~grounded))
+    touch = len(grounded) - int(np.argmax(~grounded[::-1]))  # first sample of the final rest
+    assert 100 < lift < touch < len(t) - 50
+    windows = [(0, lift + 200), (touch - 200, len(t) - 1)]  # spin-up + 1 s of climb; 1 s of descent + touchdown + rest
+    for i0, i1 in windows:
+        plant = R[i0].T @ R[i1]
+        turned = np.degrees(so3.angle(plant))
+        unseen = np.degrees(so3.angle(_integrate_gyro(t, gyro, i0, i1).T @ plant))
+        assert turned > 0.05 and unseen < 0.01, (t[i0], t[i1], turned, unseen)

@@ -167,3 +167,22 @@ def test_fusion_drops_an_outlier_component():
     f = fuse(fixes)
     assert 1 not in f.used and len(f.used) == len(fixes) - 1
     assert np.linalg.norm(f.p - T.p) < 0.1
+
+
+def test_the_evaluation_measures_errors_in_the_covariance_convention():
+    """``eval.fix_error`` is true (-) estimate for position and rotation alike, as the PnP covariance is: the
+    NEES of PnP fixes under pixel noise is ~6.  The evaluation's earlier error (estimate - true for position,
+    true (-) estimate for rotation) flips the strong position-rotation correlation and reads far from 6."""
+    from vitlctl.perception.eval import fix_error, nees
+
+    T = outback_pose(-4.0)
+    uv0, _ = project(T, KP[SUPER], K)
+    rng = np.random.default_rng(7)
+    right, mixed = [], []
+    for _ in range(300):
+        r = solve_component(KP[SUPER], uv0 + rng.normal(0, 1.5, uv0.shape), np.full(32, 1.5), K)
+        e = fix_error(T, r.T_SC.R, r.T_SC.p)
+        right.append(nees(e, r.cov))
+        mixed.append(nees(np.concatenate([-e[:3], e[3:]]), r.cov))
+    assert 5.0 < np.mean(right) < 7.5, np.mean(right)
+    assert np.median(mixed) > 5 * np.median(right), (np.median(mixed), np.median(right))

@@ -184,8 +184,10 @@ def test_realtime_flight_survives_a_killed_instance_and_leaves_nothing_behind(tm
     from vitlctl.pipeline import run_flight_realtime
 
     monkeypatch.setenv("VITLCTL_TEST_MARK", "realtime")
+    # inference 0.2 s of each instance's 0.4 s slot: frames are not dropped because 6 processes share 2 cores
+    # (at the paper's 0.36 s an instance is left 0.04 s of slack, which a loaded machine overruns now and then)
     cfg = compose(["perception=oracle", "+mission=hover", "mission.hover_s=4", "runtime=realtime", "runtime.show_status=false",
-                   f"runtime.base_port={free_base_port()}"])
+                   "perception.inference_s=0.2", f"runtime.base_port={free_base_port()}"])
     typed = validate(cfg)
     result = run_flight_realtime(typed, tmp_path, kill_instance_at=(1, 6.0))
     m = result.metrics
@@ -194,7 +196,7 @@ def test_realtime_flight_survives_a_killed_instance_and_leaves_nothing_behind(tm
     assert any(e[1] == "restart" for e in m["events"])
     tm = m["timing"]
     assert 4.0 < tm["vision_rate_hz"] < 5.2  # 5 Hz commanded, one instance was down for a while
-    assert 0.3 < tm["delay_mean_s"] < 0.8 and tm["delay_p95_s"] < 1.0
+    assert 0.27 < tm["delay_mean_s"] < 0.8 and tm["delay_p95_s"] < 1.0  # 0.075 s link + 0.2 s inference + render
     # the ground renders each 5 Hz grid slot at most once; slots it was too busy for are counted, not rendered late
     assert tm["frames_rendered"] + tm["frames_skipped"] <= 5.0 * m["duration_s"] + 2
     assert tm["frames_rendered"] > 0.8 * 5.0 * m["duration_s"] - 10
@@ -296,7 +298,8 @@ def test_soak_reports_windows_and_trends_and_keeps_them_on_ctrl_c(tmp_path, monk
 
     monkeypatch.setenv("VITLCTL_TEST_MARK", "realtime")
     cfg = compose(["perception=oracle", "+mission=hover", "mission.hover_s=60", "runtime=realtime",
-                   "runtime.show_status=false", f"runtime.base_port={free_base_port()}", "scheduling.rate_hz=5"])
+                   "runtime.show_status=false", f"runtime.base_port={free_base_port()}", "scheduling.rate_hz=5",
+                   "perception.inference_s=0.2"])  # slack in each slot, as in the killed-instance test
     seen = []
 
     def progress(frac, window):

@@ -170,14 +170,19 @@ def test_ci_sweep_naive_is_worse_than_delayed_at_the_worst_case(cli, tmp_path):
     assert r.returncode == 0, r.stderr[-2000:]
     rows = list(csv.DictReader(open(sweep / "summary.csv")))
     assert len(rows) == 4
+    # every job flew and was evaluated: a crashed job (no metrics) or one stopped before take-off fails here
+    assert {row["status"] for row in rows} <= {"mission_complete", "tracking_lost"}, [row["status"] for row in rows]
+    assert all(row["est_pos_mae_m"] not in ("", None) and float(row["duration_s"]) > 10 for row in rows)
     by = {(row["estimator.mode"], row["perception.inference_s"]): row for row in rows}
 
     def err(mode, inference):
-        row = by[(mode, inference)]
-        return float(row["est_pos_mae_m"]) if row["status"] == "mission_complete" else float("inf")
+        return float(by[(mode, inference)]["est_pos_mae_m"])
 
+    for mode in ("naive", "delayed"):
+        assert by[(mode, "0.0")]["status"] == "mission_complete", mode  # at 0.19 s both fly the mission
     assert by[("delayed", "0.36")]["status"] == "mission_complete" and float(by[("delayed", "0.36")]["duration_s"]) > 50
     assert err("delayed", "0.36") < 0.066  # the paper's estimation MAE, at its 0.55 s worst case
-    assert err("naive", "0.36") > 3 * err("delayed", "0.36")  # fusing late fixes as current is much worse
-    assert err("naive", "0.0") < float("inf")  # at 0.19 s naive still flies the mission ...
-    assert err("naive", "0.36") > err("naive", "0.0") > err("delayed", "0.0")  # ... worse with the delay, never better
+    assert err("naive", "0.0") > err("delayed", "0.0")  # both complete: naive is already worse at 0.19 s
+    # at 0.55 s naive is compared by what it flew before it stopped (or completed): much worse, and worse than at 0.19 s
+    assert err("naive", "0.36") > 3 * err("delayed", "0.36")
+    assert err("naive", "0.36") > err("naive", "0.0")

@@ -173,6 +173,55 @@ def bench_dkf_cmd(
         console.print(f"wrote {json_path}")
 
 
+@bench_app.command("accuracy", context_settings=_PASS_THROUGH)
+def bench_accuracy_cmd(
+    ctx: typer.Context,
+    seeds: int = typer.Option(20, help="Flights: seeds first_seed .. first_seed + seeds - 1."),
+    first_seed: int = typer.Option(0, help="First seed (calibration runs use another range than reported ones)."),
+    jobs: int = typer.Option(2, help="Flights in parallel (worker processes, one thread each)."),
+    json_path: Path = typer.Option(None, "--json", help="Write the rows and the summary to this JSON file."),
+):
+    """The same flight over many seeds: median, p90 and worst of every error, completion rate, Monte-Carlo NEES.
+
+    Extra arguments are config overrides (default mission: ``+mission=outback``), e.g.
+    ``perception=oracle`` or ``estimator.mode=naive``.
+    """
+    from datetime import datetime
+
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from vitlctl.accuracy import print_summary, run_seeds, summarise
+
+    if seeds < 1:
+        _fail(f"--seeds: must be >= 1, got {seeds}")
+    if jobs < 1:
+        _fail(f"--jobs: must be >= 1, got {jobs}")
+    if first_seed < 0:
+        _fail(f"--first-seed: must be >= 0, got {first_seed}")
+    overrides, _ = _split_args(list(ctx.args))
+    if not any(o.lstrip("+").startswith("mission=") for o in overrides):
+        overrides = ["+mission=outback", *overrides]
+    _validated(overrides)
+    seed_list = list(range(first_seed, first_seed + seeds))
+    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
+                  console=console) as prog:
+        task = prog.add_task("bench accuracy", total=len(seed_list))
+
+        def progress(done, total, row):
+            prog.update(task, completed=done, description=(
+                f"seed {row['seed']}: {row['stop_reason']}, est {row['est_pos_m'] or float('nan'):.3f} m"))
+
+        rows, series = run_seeds(overrides, seed_list, jobs=jobs, progress=progress)
+    summary = summarise(rows, series)
+    print_summary(summary, console, title=f"bench accuracy: {' '.join(overrides)} over {len(rows)} seeds "
+                                          f"({seed_list[0]}..{seed_list[-1]})")
+    out = json_path or Path("runs") / "bench" / f"accuracy-{datetime.now():%Y-%m-%d-%H-%M-%S}.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps({"overrides": overrides, "seeds": seed_list, "summary": summary, "rows": rows},
+                              indent=2))
+    console.print(f"wrote {out}", highlight=False)
+
+
 def _parse_instances(spec: str) -> list[int]:
     """'1..4' -> [1, 2, 3, 4]; '2' -> [2]; '1,3' -> [1, 3]."""
     try:

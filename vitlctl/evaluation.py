@@ -122,15 +122,95 @@ def nees_series(truth: dict, estimate: dict, cov: dict, dt: float) -> tuple[np.n
     return np.asarray(truth["t"])[it], nees
 
 
-def consistency(truth: dict, estimate: dict, cov: dict, dt: float) -> dict:
-    """Mean NEES with its two-sided 95 % chi-square bounds for that many samples."""
+def effective_samples(x: np.ndarray) -> float:
+    """Independent samples a time series is worth: ``K / (1 + 2 sum rho_k)``.
+
+    ``rho_k`` is the sample autocorrelation at lag k, summed over Geyer's initial
+    positive sequence (pairs of lags while their sum stays positive), the usual
+    estimate of the integrated autocorrelation time.
+    """
+    x = np.asarray(x, dtype=float)
+    k = len(x)
+    if k < 4:
+        return float(k)
+    d = x - x.mean()
+    var = float(d @ d) / k
+    if var <= 0.0:
+        return float(k)
+    f = np.fft.rfft(d, n=2 * k)
+    acf = np.fft.irfft(f * np.conj(f))[:k] / (k * var)
+    tau = 1.0
+    for lag in range(1, k - 1, 2):
+        pair = acf[lag] + acf[lag + 1]
+        if pair <= 0.0:
+            break
+        tau += 2.0 * pair
+    return float(max(1.0, min(k, k / tau)))
+
+
+def _chi2_mean_bounds(dof_total: float, n: float, level: float) -> list[float]:
     from scipy.stats import chi2
 
+    a = 0.5 * (1.0 - level)
+    return [float(chi2.ppf(a, dof_total) / n), float(chi2.ppf(1.0 - a, dof_total) / n)]
+
+
+def consistency_of(nees: np.ndarray, dof: int = 9, level: float = 0.95) -> dict:
+    """Time-averaged NEES of one flight and its bounds, with the samples' autocorrelation accounted for.
+
+    A flight's 2,000 NEES samples are far from independent (the error changes
+    slowly), so the bounds are those of the mean of ``effective_samples`` chi2(dof)
+    draws, not of 2,000.
+    """
+    nees = np.asarray(nees, dtype=float)
+    k_eff = effective_samples(nees)
+    lo, hi = _chi2_mean_bounds(k_eff * dof, k_eff, level)
+    mean = float(np.mean(nees))
+    return {"nees_mean": mean, "nees_bounds95": [lo, hi], "dof": dof, "samples": int(len(nees)),
+            "effective_samples": k_eff, "consistent": bool(lo <= mean <= hi)}
+
+
+def consistency(truth: dict, estimate: dict, cov: dict, dt: float) -> dict:
+    """``consistency_of`` the flight's 9-dof NEES series."""
     _, nees = nees_series(truth, estimate, cov, dt)
-    k, dof = len(nees), 9
+    return consistency_of(nees)
+
+
+def monte_carlo_nees(runs: list[tuple[np.ndarray, np.ndarray]], dof: int = 9, level: float = 0.95,
+                     dt: float = 0.005) -> dict:
+    """Bar-Shalom's Monte-Carlo consistency test over N runs of the same scenario (different seeds).
+
+    At each time that every run covers, the average NEES across the N runs
+    (ANEES) of a consistent filter is distributed as chi2(N dof) / N, so about
+    ``level`` of the times lie inside that two-sided band (``inside_fraction``).
+    The verdict ``consistent`` is Bar-Shalom's: that share is not below ``level``
+    by more than its sampling spread, ``inside_fraction >= level - 1.645 *
+    sqrt(level (1 - level) / K)`` with K the effective number of independent
+    times in the (autocorrelated) ANEES series.  ``mean_consistent`` is the
+    stricter test of the time average of the ANEES against the bounds of a mean
+    of K such draws: it also flags a few per cent of bias in the covariance.
+    """
+    if len(runs) < 2:
+        raise ValueError("a Monte-Carlo NEES test needs at least 2 runs")
+    keys = [np.round(np.asarray(t) / dt).astype(np.int64) for t, _ in runs]
+    common = keys[0]
+    for k in keys[1:]:
+        common = np.intersect1d(common, k)
+    if common.size < 2:
+        raise ValueError("the runs share no common covariance times")
+    stack = np.stack([np.asarray(v)[np.searchsorted(k, common)] for k, (_, v) in zip(keys, runs)])
+    n = stack.shape[0]
+    anees = stack.mean(axis=0)
+    band = _chi2_mean_bounds(n * dof, n, level)
+    inside = float(np.mean((anees >= band[0]) & (anees <= band[1])))
+    k_eff = effective_samples(anees)
+    need = float(level - 1.645 * np.sqrt(level * (1.0 - level) / k_eff))
+    lo, hi = _chi2_mean_bounds(n * dof * k_eff, n * k_eff, level)
+    mean = float(anees.mean())
     return {
-        "nees_mean": float(np.mean(nees)),
-        "nees_bounds95": [float(chi2.ppf(0.025, k * dof) / k), float(chi2.ppf(0.975, k * dof) / k)],
-        "dof": dof,
-        "samples": int(k),
+        "runs": int(n), "dof": dof, "times": int(common.size), "t_s": [float(common[0] * dt), float(common[-1] * dt)],
+        "band_per_time": band, "inside_fraction": inside, "inside_fraction_needed": need,
+        "consistent": bool(inside >= need), "effective_samples": k_eff,
+        "anees_mean": mean, "anees_bounds": [lo, hi], "mean_consistent": bool(lo <= mean <= hi),
+        "anees_median": float(np.median(anees)), "anees_p90": float(np.percentile(anees, 90)),
     }

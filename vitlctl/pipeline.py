@@ -9,6 +9,7 @@ hands the ordered nodes to the configured runtime.
 from __future__ import annotations
 
 import json
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,7 +23,7 @@ from vitlctl import messages
 from vitlctl.config import ConfigError, build, validate
 from vitlctl.config.schema import VitlConfig
 from vitlctl.core.trajectory import Trajectory
-from vitlctl.evaluation import align, consistency, evaluate
+from vitlctl.evaluation import align, consistency_of, evaluate, nees_series
 from vitlctl.frames import Pose
 from vitlctl.nodes.base import Node
 from vitlctl.nodes.mission import MissionNode, plan
@@ -98,8 +99,40 @@ def ship_pose(cfg: VitlConfig) -> Pose:
     return Pose.from_xyz_rpy_deg(cfg.ship.position_in_world_m, [0.0, 0.0, cfg.ship.yaw_in_world_deg])
 
 
+def fix_delay_bound_s(cfg: VitlConfig) -> float:
+    """The longest capture-to-fix delay [s] the configuration can produce.
+
+    Transport plus inference, each with 4 sigma of its configured jitter (a
+    Gaussian has no maximum; beyond 4 sigma lie 3 fixes in 100,000), plus the
+    tick on which the fix is delivered.  In real time the transport is the
+    emulated link (``runtime.link``); inference is the perception option's budget.
+    """
+    p = cfg.perception
+    link = getattr(cfg.runtime, "link", None)
+    if link is not None:
+        transport, transport_jitter = link.latency_s, link.jitter_s
+    else:
+        transport, transport_jitter = getattr(p, "link_s", 0.0), getattr(p, "link_jitter_s", 0.0)
+    inference, inference_jitter = getattr(p, "inference_s", 0.0), getattr(p, "inference_jitter_s", 0.0)
+    return float(transport + inference + 4.0 * math.hypot(transport_jitter, inference_jitter) + cfg.runtime.dt_s)
+
+
+def check_timing(cfg: VitlConfig) -> None:
+    """Cross-group timing rules: the filter's history must hold the latest fix the configuration can produce."""
+    tau = getattr(cfg.estimator, "tau_max_s", None)
+    if tau is None:
+        return
+    bound = fix_delay_bound_s(cfg)
+    if tau < bound:
+        raise ConfigError(
+            f"estimator.tau_max_s: {tau:g} s is shorter than the longest fix delay this configuration can produce "
+            f"({bound:.3f} s: transport + inference with 4 sigma of their jitter, plus a tick); every later fix would "
+            f"be rejected as stale - set it to at least {math.ceil(bound * 100) / 100:g}")
+
+
 def build_flight(cfg: VitlConfig) -> Flight:
     """Every node of the flight, from its config group."""
+    check_timing(cfg)
     vehicle: Quadrotor = build(cfg.vehicle)
     runtime = build(cfg.runtime)
     dt = runtime.dt_s
@@ -218,6 +251,7 @@ class FlightResult:
     metrics: dict
     out_dir: Path
     topic_counts: dict[str, int] = field(default_factory=dict)
+    nees: tuple[np.ndarray, np.ndarray] | None = None  # (t, 9-dof NEES) at each covariance sample, for Monte-Carlo checks
 
 
 def run_flight(cfg: DictConfig, out_dir: Path, record: bool | None = None, extra_taps: tuple = (),
@@ -257,12 +291,14 @@ def run_flight(cfg: DictConfig, out_dir: Path, record: bool | None = None, extra
         evaluated_s = 0.0
     summaries = {n.name: n.summary() for n in flight.nodes if hasattr(n, "summary")}
     est = summaries.get("estimator", {})
+    series = None
     if collector.rows["estimate_cov"] and evaluated_s > 0:
-        metrics["consistency"] = consistency(
-            collector.columns("truth"), collector.columns("estimate"), collector.columns("estimate_cov"),
-            flight.runtime.dt_s,
-        )
-        metrics["consistency"].update({k: est[k] for k in ("rejected", "fixes_applied", "mode") if k in est})
+        t_nees, nees = nees_series(collector.columns("truth"), collector.columns("estimate"),
+                                   collector.columns("estimate_cov"), flight.runtime.dt_s)
+        armed = (t_nees >= hist.t[0] - 1e-9) & (t_nees <= hist.t[-1] + 1e-9)  # the evaluated (armed) window
+        series = (t_nees[armed], nees[armed])
+        metrics["consistency"] = consistency_of(series[1])
+        metrics["consistency"].update({k: est[k] for k in ("rejected", "fixes_applied", "mode", "resets") if k in est})
     perception = summaries.get("perception")
     if perception:
         metrics["timing"] = perception
@@ -276,7 +312,7 @@ def run_flight(cfg: DictConfig, out_dir: Path, record: bool | None = None, extra
         }
     )
     (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
-    return FlightResult(metrics, out_dir, counts)
+    return FlightResult(metrics, out_dir, counts, series)
 
 
 def run_flight_realtime(typed: VitlConfig, out_dir: Path, kill_instance_at: tuple[int, float] | None = None,
@@ -312,7 +348,8 @@ def run_flight_realtime(typed: VitlConfig, out_dir: Path, kill_instance_at: tupl
     hist = align(topics["truth"], topics["estimate"], topics["desired"], topics["command"], dt)
     metrics = evaluate(hist)
     if "estimate_cov" in topics:
-        metrics["consistency"] = consistency(topics["truth"], topics["estimate"], topics["estimate_cov"], dt)
+        t_nees, nees = nees_series(topics["truth"], topics["estimate"], topics["estimate_cov"], dt)
+        metrics["consistency"] = consistency_of(nees[(t_nees >= hist.t[0] - 1e-9) & (t_nees <= hist.t[-1] + 1e-9)])
     fc = info["status"].get("fc", {})
     est = fc.get("estimator", {})
     if "consistency" in metrics:

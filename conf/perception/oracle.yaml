@@ -9,6 +9,8 @@ link_s: 0.19
 link_jitter_s: 0.01
 inference_s: 0.36
 inference_jitter_s: 0.0
-depth_error_pct: 1.0
-lateral_error_pct: 0.3
-attitude_sigma_deg: 1.5
+# errors of the shipped TNN-MO on its calibration frames (see OraclePerceptionConfig)
+depth_error_pct: 0.21
+lateral_error_pct: [0.40, 0.72]
+attitude_sigma_deg: [0.71, 0.27, 0.10]
+lateral_rotation_corr: 0.9

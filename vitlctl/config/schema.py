@@ -143,8 +143,15 @@ class OraclePerceptionConfig:
     Defaults: the paper's worst case, 0.55 s from capture to fix at 5 Hz from 2
     instances (0.19 s render and WiFi + 0.36 s busy in inference, so each
     instance waits 0.04 s of its 0.4 s slot: the explicit wait that keeps the
-    link's jitter from dropping frames), and TNN-MO-like errors (about 1 % of range
-    in depth, a few tenths of a percent across, 1.5 deg per axis in attitude).
+    link's jitter from dropping frames), and the errors of the shipped TNN-MO
+    checkpoint (``perception=tnnmo``) measured on its calibration frames
+    (``data.CALIBRATION_SEED``, 200 outback poses, the 95 % of fixes with the
+    smallest NEES): 0.21 % of range in depth, 0.40 % / 0.72 % across (camera x /
+    y), 0.71 / 0.27 / 0.10 deg about the camera axes, lateral and rotation errors
+    correlated at 0.9.  The paper's own TNN-MO on real images is several times
+    noisier (0.66-0.97 % of range, 1.1-4.0 deg): ``depth_error_pct=1.0
+    lateral_error_pct=[0.3,0.3] attitude_sigma_deg=[1.5,1.5,1.5]
+    lateral_rotation_corr=0`` is the error model this option had before.
     """
 
     _target_: str = "vitlctl.nodes.perception.OraclePerception"
@@ -152,9 +159,14 @@ class OraclePerceptionConfig:
     link_jitter_s: float = fld(0.01, "std of the link latency", unit="s", ge=0)
     inference_s: float = fld(0.36, "time an instance is busy with one frame (mean)", unit="s", ge=0)
     inference_jitter_s: float = fld(0.0, "std of the inference time", unit="s", ge=0)
-    depth_error_pct: float = fld(1.0, "position error along the optical axis, % of range to the ship (1 sigma)", unit="%", ge=0)
-    lateral_error_pct: float = fld(0.3, "position error across the optical axis, % of range (1 sigma)", unit="%", ge=0)
-    attitude_sigma_deg: float = fld(1.5, "attitude error per axis (1 sigma)", unit="deg", ge=0)
+    depth_error_pct: float = fld(0.21, "position error along the optical axis, % of range to the ship (1 sigma)",
+                                 unit="%", ge=0)
+    lateral_error_pct: list[float] = fld([0.40, 0.72], "position error across the optical axis (camera x right, y down), "
+                                                       "% of range (1 sigma)", unit="%", ge=0, length=2)
+    attitude_sigma_deg: list[float] = fld([0.71, 0.27, 0.10], "attitude error about the camera's x, y, z axes (1 sigma)",
+                                          unit="deg", ge=0, length=3)
+    lateral_rotation_corr: float = fld(0.9, "correlation of each lateral error with the rotation that looks alike "
+                                            "(a monocular camera confuses them)", ge=0, lt=1)
     reported_cov_scale: float = fld(1.0, "scale of the covariance the fixes report (1 = honest)", gt=0)
     ship_reference_m: list[float] = fld([8.0, 0.0, 2.5], "ship point that range is measured to, in S", unit="m", length=3)
 
@@ -171,6 +183,10 @@ class DkfEstimatorConfig:
     estimate_gyro_bias: bool = fld(True, "estimate the gyro bias too (15 instead of 12 error states); a VN-100 turn-on bias tilts the estimate otherwise")
     gate_probability: float = fld(0.9999, "chi-square innovation gate on the 6-dof NIS (0 disables)", ge=0, lt=1)
     future_tolerance_s: float = fld(0.01, "fixes stamped later than now + this are rejected", unit="s", ge=0)
+    reset_gated_fixes: int = fld(5, "reset attitude and position to the fix after this many consecutive gated fixes "
+                                    "(as PX4's EKF2 does; 0: never)", ge=0)
+    reset_gated_s: float = fld(1.0, "... when they also span at least this much capture time", unit="s", ge=0)
+    reset_inflation: float = fld(4.0, "the reset's attitude and position covariance: the fix's, times this", ge=1)
     gyro_noise_density: float = fld(6.1e-5, "assumed gyro white noise (VN-100)", unit="rad/s/sqrt(Hz)", gt=0)
     accel_noise_density: float = fld(1.37e-3, "assumed accelerometer white noise (VN-100)", unit="m/s^2/sqrt(Hz)", gt=0)
     gyro_bias_walk: float = fld(1e-5, "assumed gyro bias random walk", unit="rad/s^2/sqrt(Hz)", ge=0)

@@ -214,8 +214,18 @@ def step(s, w_cmd, dt, scalars, inertia, inertia_inv, pos, spin, f_ext, ground_z
         if out[5] < 0.0:
             out[5] = 0.0
         if lift <= 0.0:
-            # Resting on the gear: no sliding, no rocking.  The attitude is left as
-            # it touched down (a snap to level would be a rotation no gyro sees).
+            # Resting on the gear: no sliding, no rocking.  The gear's reaction brings the
+            # vehicle to rest within the step, decelerating it evenly: it slides and turns
+            # half of what its rates at the start of the step would give, and then holds
+            # that pose (a vehicle already at rest does not move at all).  The free step's
+            # turn and slide under the rotors' moment did not happen: keeping them would be
+            # motion that no gyro or accelerometer sees (and a snap to level would be one too).
+            # With rates sampled at the step's ends, what the gyro says (the trapezoid
+            # (omega + 0) / 2 * dt) is then exactly what the vehicle did.
+            out[0] = s[0] + 0.5 * dt * s[3]
+            out[1] = s[1] + 0.5 * dt * s[4]
+            r_rest = s[6:15].copy().reshape(3, 3) @ so3.exp(0.5 * dt * s[15:18])
+            out[6:15] = r_rest.reshape(9)
             out[3] = 0.0
             out[4] = 0.0
             out[5] = 0.0

@@ -108,22 +108,38 @@ def ls_slope(ts, xs, n):
     return num / den
 
 
-def oracle_fix_noise(p_sc, r_sc, reference_s, depth_frac: float, lateral_frac: float, sigma_rot_rad: float,
-                     rng: np.random.Generator):
+def oracle_fix_noise(p_sc, r_sc, reference_s, depth_frac: float, lateral_frac, sigma_rot_rad,
+                     rng: np.random.Generator, lateral_rotation_corr: float = 0.0):
     """A camera pose fix with the error statistics of a monocular pose estimator.
 
     Position error is drawn in the camera frame: ``depth_frac * range`` along the
-    optical axis, ``lateral_frac * range`` across it, where range is the distance
-    from the camera to ``reference_s`` (a point of the ship); attitude error is a
-    right perturbation with ``sigma_rot_rad`` per axis.  Returns ``(p, R, cov)``
-    with ``cov`` the 6x6 covariance of ``[dp in S, dtheta in C]`` those draws have.
+    optical axis (z), ``lateral_frac * range`` across it (x right, y down; one
+    value for both or one each), where range is the distance from the camera to
+    ``reference_s`` (a point of the ship); attitude error is a right perturbation
+    in the camera frame with ``sigma_rot_rad`` (one value, or one per camera axis).
+    ``lateral_rotation_corr`` couples each lateral error with the rotation that
+    moves the image the same way, as a monocular camera confuses them (a shift to
+    the right with a turn to the left about the camera's down axis y, a shift
+    down with a turn about its right axis x): correlation ``-corr`` between
+    (x, theta_y) and ``+corr`` between (y, theta_x).  Returns ``(p, R, cov)`` with
+    ``cov`` the 6x6 covariance of ``[dp in S, dtheta in C]`` those draws have.
     """
     rng_m = float(np.linalg.norm(np.asarray(reference_s) - p_sc))
-    sig_c = np.array([lateral_frac, lateral_frac, depth_frac]) * rng_m
+    sig_x, sig_y = np.broadcast_to(np.asarray(lateral_frac, dtype=float), 2) * rng_m
+    sig_r = np.broadcast_to(np.asarray(sigma_rot_rad, dtype=float), 3)
+    sig = np.array([sig_x, sig_y, depth_frac * rng_m, *sig_r])
+    c = np.diag(sig**2)
+    c[0, 4] = c[4, 0] = -lateral_rotation_corr * sig[0] * sig[4]
+    c[1, 3] = c[3, 1] = lateral_rotation_corr * sig[1] * sig[3]
     n = rng.standard_normal(6)
-    p = p_sc + r_sc @ (sig_c * n[:3])
-    r = r_sc @ so3.exp(sigma_rot_rad * n[3:])
-    cov = np.zeros((6, 6))
-    cov[:3, :3] = r_sc @ np.diag(sig_c**2) @ r_sc.T
-    cov[3:, 3:] = np.eye(3) * sigma_rot_rad**2
-    return p, r, cov
+    if np.all(sig > 0.0):
+        v = np.linalg.cholesky(c) @ n
+    else:  # a noise-free axis: no correlation to draw (and no Cholesky of a singular matrix)
+        v = sig * n
+    p = p_sc + r_sc @ v[:3]
+    r = r_sc @ so3.exp(v[3:])
+    t = np.zeros((6, 6))
+    t[:3, :3] = r_sc
+    t[3:, 3:] = np.eye(3)
+    cov = t @ c @ t.T
+    return p, r, 0.5 * (cov + cov.T)

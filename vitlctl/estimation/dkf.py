@@ -15,6 +15,21 @@ Modes
              gives the in-order result.
 ``naive``    the ablation: a fix is applied to the current estimate as if it
              had been captured now.
+
+Reset after a gate lock-out
+---------------------------
+An over-confident filter that has drifted off gates every fix and never
+recovers.  As PX4's EKF2 does for its aiding sources, after ``reset_gated_fixes``
+consecutive gated fixes spanning at least ``reset_gated_s`` of capture time that
+tell one story (their innovations follow a smooth trend in time within their
+noise, as the error of a dead-reckoning filter does; wrong fixes scatter and
+never make such a run), the filter is reset to the last of them: attitude and position become the fix's
+body pose at its capture time (the dead-reckoned motion since then is carried
+over rigidly), their covariance the fix's, inflated by ``reset_inflation``, with
+the cross-covariances cleared; the velocity's variance is raised to at least
+``reset_velocity_sigma_mps`` squared.  The reset is counted (``resets``) and
+reported as a ``"reset"`` outcome; fixes captured before it are rejected as
+``before_reset``.
 """
 
 from __future__ import annotations
@@ -40,10 +55,11 @@ REJECTION_CLASSES = (
     "stale",  # older than tau_max_s or than the oldest buffered IMU sample
     "future",  # stamped later than now + future_tolerance_s
     "gate",  # chi-square innovation gate
+    "before_reset",  # captured before the last reset: the history it would be fused into was discarded
 )
 
 
-_CHECK_REASON = {dkf.FIX_NONFINITE: "nonfinite", dkf.FIX_BAD_ROTATION: "bad_rotation",
+CHECK_REASON = {dkf.FIX_NONFINITE: "nonfinite", dkf.FIX_BAD_ROTATION: "bad_rotation",
                  dkf.FIX_BAD_COVARIANCE: "bad_covariance"}
 
 
@@ -51,7 +67,7 @@ _CHECK_REASON = {dkf.FIX_NONFINITE: "nonfinite", dkf.FIX_BAD_ROTATION: "bad_rota
 class FuseOutcome:
     """What became of one pose fix."""
 
-    status: str  # "applied", "rejected" or "deferred" (stamped after the newest IMU sample: held for it)
+    status: str  # "applied", "rejected", "deferred" (stamped after the newest IMU sample: held for it) or "reset"
     reason: str  # rejection class (see REJECTION_CLASSES), "" unless rejected
     nis: float  # normalised innovation squared (6 dof); nan when not computed
     t: float  # capture time of the fix [s]
@@ -91,6 +107,10 @@ class DelayedKalmanFilter:
         gate_probability: float | None = 0.9999,
         future_tolerance_s: float = 0.01,
         rotation_tol: float = 1e-6,
+        reset_gated_fixes: int = 0,
+        reset_gated_s: float = 1.0,
+        reset_inflation: float = 4.0,
+        reset_velocity_sigma_mps: float = 0.1,
     ):
         if mode not in MODES:
             raise ValueError(f"dkf mode must be one of {MODES}, got {mode!r}")
@@ -98,12 +118,20 @@ class DelayedKalmanFilter:
             raise ValueError("tau_max_s and imu_rate_hz must be > 0 and future_tolerance_s >= 0")
         if gate_probability is not None and not 0.0 < gate_probability < 1.0:
             raise ValueError(f"gate_probability must be in (0, 1) or None, got {gate_probability}")
+        if reset_gated_fixes < 0 or reset_gated_s < 0 or reset_inflation < 1.0 or reset_velocity_sigma_mps < 0:
+            raise ValueError("reset_gated_fixes and reset_gated_s must be >= 0, reset_inflation >= 1, "
+                             "reset_velocity_sigma_mps >= 0")
+        self.reset_gated_fixes = int(reset_gated_fixes)
+        self.reset_gated_s = float(reset_gated_s)
+        self.reset_inflation = float(reset_inflation)
+        self.reset_velocity_var = float(reset_velocity_sigma_mps) ** 2
         self.n = dkf.N_ERR_GYRO_BIAS if estimate_gyro_bias else dkf.N_ERR
         self.mode = mode
         self.tau_max_s = float(tau_max_s)
         self.future_tolerance_s = float(future_tolerance_s)
         self.rotation_tol = float(rotation_tol)
         self.gate_nis = math.inf if gate_probability is None else float(chi2.ppf(gate_probability, 6))
+        self._gate_probability = 0.9999 if gate_probability is None else float(gate_probability)
         self.q = dkf.pack_noise(
             imu_noise.gyro_noise_density, imu_noise.accel_noise_density, imu_noise.gyro_bias_walk,
             imu_noise.accel_bias_walk,
@@ -146,6 +174,9 @@ class DelayedKalmanFilter:
         self.applied = 0
         self.rejected = {k: 0 for k in REJECTION_CLASSES}
         self.imu_out_of_order = 0
+        self.resets = 0
+        self._gated: list[tuple[float, np.ndarray, np.ndarray]] = []  # the run of gated fixes: (t, innovation, var)
+        self._reset_t = -math.inf  # capture time of the fix the filter was last reset to
 
     # ------------------------------------------------------------ inputs
 
@@ -190,7 +221,7 @@ class DelayedKalmanFilter:
         if check == dkf.FIX_NO_COVARIANCE:
             cov = self.default_fix_cov
         elif check != dkf.FIX_OK:
-            return self._reject(_CHECK_REASON[check], t_m)
+            return self._reject(CHECK_REASON[check], t_m)
         head = self._meta[0]
         t_now = self._buf_t[head]
         if t_m > t_now + self.future_tolerance_s:
@@ -198,6 +229,8 @@ class DelayedKalmanFilter:
         oldest = self._buf_t[(head - count + 1) % self._buf_t.shape[0]]
         if t_m < t_now - self.tau_max_s or t_m < oldest:
             return self._reject("stale", t_m)
+        if t_m < self._reset_t:
+            return self._reject("before_reset", t_m)
         if t_m > t_now and self.mode == "delayed":
             # Stamped after the newest IMU sample: it is applied, exactly, once the next sample brackets it.
             self._deferred.append((t_m, z_p, z_R, cov))
@@ -257,6 +290,7 @@ class DelayedKalmanFilter:
             "rejected": dict(self.rejected),
             "deferred": len(self._deferred),
             "imu_out_of_order": self.imu_out_of_order,
+            "resets": self.resets,
         }
 
     def history(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -290,13 +324,105 @@ class DelayedKalmanFilter:
                 t_m, z_p, z_R, cov, self.R_BC, self.p_BC, self.q, self.gate_nis,
             )
         if status == dkf.GATED:
+            if self.reset_gated_fixes and self._extend_gated_run(t_m, z_p, z_R, cov):
+                self._reset_to(t_m, z_p, z_R, cov)
+                return FuseOutcome("reset", "", float(nis), t_m, self.t - t_m)
             return self._reject("gate", t_m, nis)
         if status != dkf.APPLIED:  # the caller checked the window; kept for safety
             return self._reject("stale" if status == dkf.OUT_OF_BUFFER else "future", t_m)
         if self.mode == "delayed":
             self._remember_fix(t_m, z_p, z_R, cov)
         self.applied += 1
+        self._gated = []
         return FuseOutcome("applied", "", float(nis), t_m, self.t - t_m)
+
+    def _extend_gated_run(self, t_m: float, z_p: np.ndarray, z_R: np.ndarray, cov: np.ndarray) -> bool:
+        """Add a gated fix to the run of consecutive gated fixes; True when the run calls for a reset.
+
+        A filter that is off dead-reckons: its error, and so every fix's
+        innovation, changes smoothly in time.  Wrong fixes (an estimator outside
+        what it knows) scatter.  So the run resets only when the innovations of
+        its last fixes (at least ``reset_gated_fixes``, spanning at least
+        ``reset_gated_s``) follow a quadratic in time within their own noise: a
+        chi-square test of the weighted least-squares residuals at the gate's
+        probability.
+        """
+        s_m = self._state_at(t_m) if self.mode == "delayed" else self._cur_s
+        r, _, _, _ = dkf.innovation(s_m, self._cur_P, z_p, z_R, cov, self.R_BC, self.p_BC)
+        self._gated.append((t_m, r, np.diag(cov).copy()))
+        ts = np.array([g[0] for g in self._gated])
+        window = max(int(np.sum(ts >= t_m - self.reset_gated_s)), self.reset_gated_fixes)
+        del self._gated[:-window]  # older fixes of the run are no longer looked at
+        if len(self._gated) < max(self.reset_gated_fixes, 4) or t_m - self._gated[0][0] < self.reset_gated_s - 1e-9:
+            return False
+        t = np.array([g[0] for g in self._gated]) - t_m
+        res = np.array([g[1] for g in self._gated])
+        var = np.array([g[2] for g in self._gated])
+        basis = np.stack([np.ones_like(t), t, 0.5 * t * t], axis=1)
+        chi2_sum = 0.0
+        for j in range(6):
+            w = 1.0 / var[:, j]
+            coef, *_ = np.linalg.lstsq(basis * np.sqrt(w)[:, None], res[:, j] * np.sqrt(w), rcond=None)
+            chi2_sum += float(np.sum(w * (res[:, j] - basis @ coef) ** 2))
+        dof = 6 * (len(t) - 3)
+        return chi2_sum <= float(chi2.ppf(self._gate_probability, dof))
+
+    def _state_at(self, t_m: float) -> np.ndarray:
+        """The filter's nominal state at ``t_m`` inside the window (buffered pre-fix state, propagated)."""
+        head, count = int(self._meta[0]), int(self._meta[1])
+        cap = self._buf_t.shape[0]
+        i = head
+        for back in range(count):
+            i = (head - back) % cap
+            if self._buf_t[i] <= t_m:
+                break
+        s = self._buf_s[i].copy() if i != head else self._cur_s.copy()
+        dt = t_m - self._buf_t[i]
+        if dt > 0.0 and i != head:
+            j = (i + 1) % cap
+            u = dkf.interval_input(self._buf_u[i], self._buf_u[j], self._buf_t[i], self._buf_t[j],
+                                   self._buf_t[i], t_m)
+            s, _ = dkf.predict(s, self._buf_P[i], u[0:3], u[3:6], dt, self.q)
+        return s
+
+    def _reset_to(self, t_m: float, z_p: np.ndarray, z_R: np.ndarray, cov: np.ndarray) -> None:
+        """Reset attitude and position to the fix captured at ``t_m`` (see the module docstring)."""
+        s_m = self._state_at(t_m) if self.mode == "delayed" else self._cur_s.copy()
+        r_est = s_m[dkf.R_SLICE].reshape(3, 3)
+        x_est = s_m[dkf.X_SLICE]
+        r_fix = z_R @ self.R_BC.T  # R_SB of the fix
+        p_fix = z_p - r_fix @ self.p_BC  # p_SB of the fix
+        d_r = r_fix @ r_est.T  # the rigid correction, in S, about the body at t_m
+
+        def move(s: np.ndarray) -> None:
+            s[dkf.R_SLICE] = (d_r @ s[dkf.R_SLICE].reshape(3, 3)).reshape(9)
+            s[dkf.X_SLICE] = p_fix + d_r @ (s[dkf.X_SLICE] - x_est)
+            s[dkf.V_SLICE] = d_r @ s[dkf.V_SLICE]
+
+        p_new = self._cur_P.copy()
+        k = self.reset_inflation
+        vv = np.diag(p_new)[6:9].copy()
+        p_new[0:9, :] = 0.0
+        p_new[:, 0:9] = 0.0
+        p_new[0:3, 0:3] = k * (self.R_BC @ cov[3:, 3:] @ self.R_BC.T)  # attitude error is body-side
+        p_new[3:6, 3:6] = k * cov[:3, :3]
+        p_new[6:9, 6:9] = np.diag(np.maximum(k * vv, self.reset_velocity_var))
+        p_new = 0.5 * (p_new + p_new.T)
+        move(self._cur_s)
+        self._cur_P[:] = p_new
+        if self.mode == "delayed":
+            head, count = int(self._meta[0]), int(self._meta[1])
+            cap = self._buf_t.shape[0]
+            for back in range(count):
+                i = (head - back) % cap
+                move(self._buf_s[i])  # down to the sample at or before t_m, which later fixes restart from
+                self._buf_P[i] = p_new
+                if self._buf_t[i] <= t_m:
+                    break
+        self._n_fix = 0  # the fixes fused before the reset belong to the history it discarded
+        self._reset_t = t_m
+        self._gated = []
+        self.resets += 1
 
     def _remember_fix(self, t_m, z_p, z_R, cov) -> None:
         n = self._n_fix

@@ -3,15 +3,16 @@
 from __future__ import annotations
 
 import math
+from collections import Counter
 
 import numpy as np
 
 from vitlctl.config.schema import DkfEstimatorConfig
 from vitlctl.core import dkf as dkf_core
 from vitlctl.core.sensors import ImuNoise
-from vitlctl.estimation.dkf import DelayedKalmanFilter
+from vitlctl.estimation.dkf import CHECK_REASON, DelayedKalmanFilter
 from vitlctl.frames import Pose
-from vitlctl.messages import Covariance, FixOutcome, PoseMeasurement
+from vitlctl.messages import Covariance, Event, FixOutcome, PoseMeasurement
 from vitlctl.nodes.base import Bus, Node
 from vitlctl.scene.camera import Camera
 from vitlctl.vehicle import Quadrotor
@@ -29,7 +30,7 @@ class DkfEstimator(Node):
 
     name = "estimator"
     subscribes = ("imu", "fix")
-    publishes = ("estimate", "estimate_cov", "dkf")
+    publishes = ("estimate", "estimate_cov", "dkf", "events")
 
     def __init__(self, cfg: DkfEstimatorConfig, vehicle: Quadrotor, ship: Pose, period_s: float, camera: Camera):
         self.cfg = cfg
@@ -40,8 +41,9 @@ class DkfEstimator(Node):
         self.default_cov = np.diag([sp**2] * 3 + [sr**2] * 3)
         self.filter: DelayedKalmanFilter | None = None
         self.cov_every = max(1, int(round(1.0 / (cfg.cov_rate_hz * period_s)))) if cfg.cov_rate_hz > 0 else 0
-        self._ticks = 0
         self._pending: list[FixOutcome] = []
+        self._events: list[Event] = []
+        self.rejected_before_start: Counter = Counter()  # fixes that failed the checks before the filter started
 
     # -------------------------------------------------------------- inputs
 
@@ -71,22 +73,52 @@ class DkfEstimator(Node):
             imu_rate_hz=1.0 / self.period_s,
             gate_probability=cfg.gate_probability if cfg.gate_probability > 0 else None,
             future_tolerance_s=cfg.future_tolerance_s,
+            reset_gated_fixes=cfg.reset_gated_fixes,
+            reset_gated_s=cfg.reset_gated_s,
+            reset_inflation=cfg.reset_inflation,
+            reset_velocity_sigma_mps=cfg.initial_velocity_sigma_mps,
         )
         self._pending.append(FixOutcome(fix.t, t, "init", "", math.nan, fix.instance))
+
+    def _first_fix_problem(self, fix: PoseMeasurement) -> str:
+        """'' if the first fix can start the filter, else its rejection class (the checks every fix gets)."""
+        try:
+            z_p = np.ascontiguousarray(fix.p, dtype=np.float64).reshape(3)
+            z_R = np.ascontiguousarray(fix.R, dtype=np.float64).reshape(3, 3)
+            cov = (np.zeros((6, 6)) if fix.cov is None
+                   else np.ascontiguousarray(fix.cov, dtype=np.float64).reshape(6, 6))
+            t_m = float(fix.t)
+        except (ValueError, TypeError):
+            return "malformed"
+        if not math.isfinite(t_m):
+            return "nonfinite"
+        check = dkf_core.check_fix(z_p, z_R, cov, 1e-6)
+        return "" if check in (dkf_core.FIX_OK, dkf_core.FIX_NO_COVARIANCE) else CHECK_REASON[check]
+
+    def _record(self, out, instance: int) -> None:
+        self._pending.append(FixOutcome(out.t, self.filter.t, out.status, out.reason, out.nis, instance))
+        if out.status == "reset":
+            self._events.append(Event(self.filter.t, "filter_reset", (
+                f"{self.cfg.reset_gated_fixes}+ consecutive fixes gated over {self.cfg.reset_gated_s:g} s+: attitude and "
+                f"position reset to the fix captured at {out.t:.3f} s (NIS {out.nis:.1f}); reset {self.filter.resets}")))
 
     def on_message(self, topic: str, msg, t: float) -> None:
         if topic == "imu":
             if self.filter is not None:
                 for out in self.filter.predict(msg):
-                    self._pending.append(FixOutcome(out.t, self.filter.t, out.status, out.reason, out.nis, -1))
+                    self._record(out, -1)
             return
         fix: PoseMeasurement = msg
         if self.filter is None:
-            if np.all(np.isfinite(fix.p)) and np.all(np.isfinite(fix.R)):
-                self._start(fix, t)
+            problem = self._first_fix_problem(fix)
+            if problem:
+                self.rejected_before_start[problem] += 1
+                t_fix = float(fix.t) if isinstance(fix.t, (int, float)) else math.nan
+                self._pending.append(FixOutcome(t_fix, t, "rejected", problem, math.nan, fix.instance))
+                return
+            self._start(fix, t)
             return
-        out = self.filter.fuse(fix)
-        self._pending.append(FixOutcome(fix.t, self.filter.t, out.status, out.reason, out.nis, fix.instance))
+        self._record(self.filter.fuse(fix), fix.instance)
 
     # -------------------------------------------------------------- outputs
 
@@ -94,19 +126,23 @@ class DkfEstimator(Node):
         for out in self._pending:
             bus.publish("dkf", out)
         self._pending.clear()
+        for ev in self._events:
+            bus.publish("events", ev)
+        self._events.clear()
         f = self.filter
         if f is None or not f.t == f.t:  # not started, or no IMU sample yet
             return
         bus.publish("estimate", f.estimate())
-        self._ticks += 1
-        if self.cov_every and self._ticks % self.cov_every == 0:
+        # on a fixed time grid, so that the covariance samples of flights of different seeds line up (Monte-Carlo NEES)
+        if self.cov_every and round(t / self.period_s) % self.cov_every == 0:
             bus.publish("estimate_cov", Covariance(f.t, f.P))
 
     def summary(self) -> dict:
         """Fix bookkeeping for metrics.json."""
         if self.filter is None:
-            return {"started": False}
+            return {"started": False, "rejected": dict(self.rejected_before_start)}
         c = self.filter.counts()
-        return {"started": True, "fixes_applied": c["applied"], "rejected": c["rejected"], "mode": self.cfg.mode,
-                "imu_out_of_order": c["imu_out_of_order"]}
+        rejected = {k: v + self.rejected_before_start.get(k, 0) for k, v in c["rejected"].items()}
+        return {"started": True, "fixes_applied": c["applied"], "rejected": rejected, "mode": self.cfg.mode,
+                "imu_out_of_order": c["imu_out_of_order"], "resets": c["resets"]}
 

@@ -90,15 +90,16 @@ class OraclePerception(GridPerception):
     def __init__(self, cfg: OraclePerceptionConfig, *, scheduling: GridSchedulingConfig, vehicle: Quadrotor,
                  camera: Camera, rng: np.random.Generator, period_s: float):
         super().__init__(cfg, scheduling=scheduling, camera=camera, rng=rng, period_s=period_s)
-        self.reference = np.asarray(cfg.ship_reference_m, dtype=float)
-        self.sig_rot = np.deg2rad(cfg.attitude_sigma_deg)
 
     def measure(self, state: State, t: float, instance: int) -> PoseMeasurement:
-        cfg = self.cfg
-        p_sc = state.x + state.R @ self.p_bc
-        r_sc = state.R @ self.r_bc
-        p, r, cov = sensors.oracle_fix_noise(
-            p_sc, r_sc, self.reference, cfg.depth_error_pct / 100.0, cfg.lateral_error_pct / 100.0,
-            self.sig_rot, self.rng,
-        )
-        return PoseMeasurement(t, p, r, cov * cfg.reported_cov_scale, "oracle", instance)
+        p, r, cov = oracle_fix(self.cfg, state.x + state.R @ self.p_bc, state.R @ self.r_bc, self.rng)
+        return PoseMeasurement(t, p, r, cov, "oracle", instance)
+
+
+def oracle_fix(cfg: OraclePerceptionConfig, p_sc: np.ndarray, r_sc: np.ndarray, rng: np.random.Generator):
+    """The oracle's fix ``(p_SC, R_SC, reported cov)`` of the true camera pose (both runtimes draw it here)."""
+    p, r, cov = sensors.oracle_fix_noise(
+        p_sc, r_sc, np.asarray(cfg.ship_reference_m, dtype=float), cfg.depth_error_pct / 100.0,
+        np.asarray(cfg.lateral_error_pct) / 100.0, np.deg2rad(cfg.attitude_sigma_deg), rng, cfg.lateral_rotation_corr,
+    )
+    return p, r, cov * cfg.reported_cov_scale

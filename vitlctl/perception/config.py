@@ -36,6 +36,8 @@ class TnnmoPerceptionConfig:
     cov_scale: float = fld(60.0, "scale of the PnP covariance the fixes report: the keypoint errors are correlated, "
                                  "so the independent-pixel covariance is ~60x too small (median NEES 337 -> ~6 on "
                                  "held-out tuning frames, seed EVAL_SEED + 10)", gt=0)
+    check_envelope: bool = fld(True, "no fix when the fused pose puts the vehicle outside the pose envelope the network "
+                                     "was trained on (stored with the checkpoint)")
     threads: int = fld(0, "torch intra-op threads for inference (0: leave torch's setting)", ge=0)
     ship_reference_m: list[float] = fld([8.0, 0.0, 2.5], "ship point that range is measured to, in S", unit="m",
                                         length=3)

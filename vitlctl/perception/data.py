@@ -49,6 +49,19 @@ class PoseEnvelope:
     pitch_deg: tuple[float, float] = (-10.0, 10.0)
     wild_fraction: float = 0.03
 
+    def contains(self, T_SB: Pose) -> bool:
+        """Whether a body pose lies inside the ranges (the wild frames aside)."""
+        from vitlctl.core import so3
+
+        roll, pitch, yaw = np.degrees(so3.to_rpy(np.ascontiguousarray(T_SB.R, dtype=float)))
+        vals = (T_SB.p[0], T_SB.p[1], T_SB.p[2], yaw, roll, pitch)
+        ranges = (self.x_m, self.y_m, self.z_m, self.yaw_deg, self.roll_deg, self.pitch_deg)
+        return all(lo <= v <= hi for v, (lo, hi) in zip(vals, ranges))
+
+    @staticmethod
+    def from_dict(d: dict) -> "PoseEnvelope":
+        return PoseEnvelope(**{k: tuple(v) if isinstance(v, (list, tuple)) else v for k, v in d.items()})
+
 
 TRAIN_ENVELOPE = PoseEnvelope()
 """The outback leg (x = 0 .. -7.5 m at 1 m, facing the bow) and well beyond, 0.1 .. 2.5 m high."""
@@ -61,6 +74,9 @@ MISSION_ENVELOPE = PoseEnvelope(
 
 EVAL_SEED = 9_000_001
 """Seed of the held-out evaluation frames (training uses small seeds; never this one)."""
+
+CALIBRATION_SEED = EVAL_SEED + 10
+"""Seed of the frames the fix covariance is calibrated on (``vitlctl eval perception --calibrate``): never reported."""
 
 
 def sample_body_pose(env: PoseEnvelope, rng: np.random.Generator) -> Pose:

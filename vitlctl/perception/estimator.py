@@ -17,6 +17,9 @@ Every frame that does not give a fix is counted in ``no_fix`` by reason:
 ``no_confident_component``  no component present with enough confident keypoints
 ``pnp_failed``   every candidate component failed PnP (or its checks)
 ``implausible``  the fused pose is non-finite, far from the ship, or its covariance is not positive definite
+``outside_envelope``  the fused pose puts the vehicle outside the pose envelope the network was trained on
+                 (``data.PoseEnvelope``, stored with the checkpoint): there its keypoints are not to be
+                 trusted, and a confident fix metres off would mislead the filter
 ``internal_error``  anything else that went wrong on this frame (caught, so the flight goes on)
 
 It never raises on a frame and never returns a pose that failed these checks.
@@ -32,16 +35,19 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from vitlctl.frames import Pose
 from vitlctl.messages import PoseMeasurement
+from vitlctl.perception.data import TRAIN_ENVELOPE, PoseEnvelope
 from vitlctl.perception.fusion import ComponentFix, FusedFix, fuse
-from vitlctl.perception.pnp import MIN_POINTS, PnpResult, camera_matrix, solve_component
+from vitlctl.perception.pnp import MIN_POINTS, PnpResult, solve_component
 from vitlctl.scene.ship import build_ship
 
 REPO = Path(__file__).resolve().parents[2]
 DEFAULT_CHECKPOINT = REPO / "checkpoints" / "tnnmo_cpu.pt"
 TRUNCATED_ROWS = 16
+DEFAULT_COV_SCALE = 60.0
 NO_FIX_REASONS = ("wrong_type", "nonfinite", "wrong_dtype", "wrong_shape", "truncated", "wrong_size", "blank",
-                  "no_confident_component", "pnp_failed", "implausible", "internal_error")
+                  "no_confident_component", "pnp_failed", "implausible", "outside_envelope", "internal_error")
 
 
 @dataclass
@@ -65,10 +71,12 @@ class TnnmoEstimator:
     ``sigma_max_px`` and either it is predicted visible (probability >
     ``visibility_threshold``) or ``use_hidden`` is set.  ``weighted_pnp`` refines
     each component's EPnP + LM pose on the sigma-weighted, Huber-robust
-    reprojection error.  ``cov_scale`` scales the reported covariance (default 60:
-    calibrated so that the median NEES is ~6 on held-out tuning frames; the
-    network's keypoint errors are correlated, which the independent-pixel PnP
-    covariance ignores).
+    reprojection error.  ``cov_scale`` scales the reported covariance (see
+    ``TnnmoPerceptionConfig.cov_scale`` for how the default was calibrated).
+    ``T_BC`` (the camera in the body, default: the mesh renderer's) turns the
+    fused camera pose into the body pose that ``envelope`` (default: the one
+    stored with the checkpoint, else ``data.TRAIN_ENVELOPE``) is checked against
+    when ``check_envelope`` is set.
     """
 
     def __init__(self, checkpoint: str | Path | None = None, *, K: np.ndarray | None = None,
@@ -76,8 +84,9 @@ class TnnmoEstimator:
                  visibility_threshold: float = 0.5, sigma_max_px: float = 8.0, sigma_floor_px: float = 0.5,
                  use_hidden: bool = False, weighted_pnp: bool = True, min_points: int = MIN_POINTS,
                  max_rms_px: float = 8.0,
-                 cov_scale: float = 60.0, threads: int = 0, source: str = "tnnmo",
-                 ship_reference_m=(8.0, 0.0, 2.5), max_range_m: float = 80.0):
+                 cov_scale: float = DEFAULT_COV_SCALE, threads: int = 0, source: str = "tnnmo",
+                 ship_reference_m=(8.0, 0.0, 2.5), max_range_m: float = 80.0, T_BC: Pose | None = None,
+                 envelope: PoseEnvelope | None = None, check_envelope: bool = True):
         from vitlctl.perception.train import load_model
 
         path = Path(checkpoint) if checkpoint else DEFAULT_CHECKPOINT
@@ -89,12 +98,18 @@ class TnnmoEstimator:
             torch.set_num_threads(threads)
         self.model, self.checkpoint_info = load_model(path)
         self.checkpoint = path
-        if K is None:
+        if K is None or T_BC is None:
             from vitlctl.render.config import MeshRendererConfig
             from vitlctl.scene.camera import Camera
 
-            K = Camera.from_config(MeshRendererConfig().camera).K
+            default_camera = Camera.from_config(MeshRendererConfig().camera)
+            K = default_camera.K if K is None else K
+            T_BC = default_camera.T_BC if T_BC is None else T_BC
         self.K = np.asarray(K, dtype=float)
+        self.T_CB = T_BC.inverse()
+        stored = self.checkpoint_info.get("envelope")
+        self.envelope = envelope or (PoseEnvelope.from_dict(stored) if stored else TRAIN_ENVELOPE)
+        self.check_envelope = check_envelope
         self.image_size = tuple(image_size)
         self.presence_threshold = presence_threshold
         self.visibility_threshold = visibility_threshold
@@ -208,6 +223,9 @@ class TnnmoEstimator:
         if not ok:
             self.no_fix["implausible"] += 1
             return EstimateDetail(None, "implausible", comps, net["presence"], fused)
+        if self.check_envelope and not self.envelope.contains(Pose(fused.R, fused.p).compose(self.T_CB)):
+            self.no_fix["outside_envelope"] += 1
+            return EstimateDetail(None, "outside_envelope", comps, net["presence"], fused)
         self.fixes += 1
         fix = PoseMeasurement(float(t), fused.p.copy(), fused.R.copy(), cov, self.source, int(instance))
         return EstimateDetail(fix, "", comps, net["presence"], fused)

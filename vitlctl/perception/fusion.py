@@ -2,23 +2,25 @@
 
 Given component fixes ``(R_i, p_i, Sigma_i)`` (``Sigma`` in the
 ``PoseMeasurement`` convention: ``[dp in S, dtheta right-perturbation in C]``)
-and confidences ``c_i`` (the network's presence probability):
+and confidences ``c_i`` (the network's presence probability), with
+information ``A_i = c_i Sigma_i^-1``:
 
-* **rotation**: weights ``w_i = c_i / tr(Sigma_i^theta)``; the weighted mean
-  of the rotation matrices ``M = sum w_i R_i / sum w_i`` is projected onto
-  SO(3), ``R = U diag(1, 1, det(U V^T)) V^T`` (``so3.project``), which is the
-  chordal L2 mean: a proper rotation, unlike ``U D V^T``.
-* **position**: the information-weighted mean with the position blocks,
-  ``p = (sum A_i)^-1 sum A_i p_i``, ``A_i = c_i (Sigma_i^pp)^-1``.
-* **covariance**: the information sum ``(sum c_i Sigma_i^-1)^-1`` (every
-  component's rotation error is taken in the fused camera frame; they differ by
-  the components' disagreement, a second-order effect) plus the weighted scatter
-  of the components about the fused pose divided by the effective number of
-  components ``n_eff = (sum w)^2 / sum w^2``: when components disagree by more
-  than their own covariances claim, the fix says so.
-* **outliers**: with three or more components, one whose position or rotation
-  lies beyond a chi-square gate (99.9 %, 3 dof) of its own covariance plus the
-  others' fused covariance is dropped, and the rest fused again.
+* **pose**: the joint 6-dof information-weighted mean on SE(3), i.e. the
+  minimiser of ``sum r_i^T A_i r_i`` with ``r_i = [p_i - p, log(R^T R_i)]``, by
+  Gauss-Newton from the chordal mean (the weighted mean of the rotation
+  matrices projected onto SO(3), ``R = U diag(1, 1, det(U V^T)) V^T``) and the
+  position-block weighted mean.  A monocular fix's position and rotation
+  errors are strongly correlated (a sideways shift looks like a turn), so
+  weighting the two blocks apart would let a component that is poor along that
+  shared direction pull the fused pose along it.
+* **covariance**: the information sum ``(sum A_i)^-1`` plus the weighted
+  scatter of the components about the fused pose divided by the effective
+  number of components ``n_eff = (sum w)^2 / sum w^2`` (``w_i = c_i /
+  tr(Sigma_i^theta)``): when components disagree by more than their own
+  covariances claim, the fix says so.
+* **outliers**: with three or more components, the one whose pose lies
+  furthest beyond a chi-square gate (99.9 %, 6 dof) of its own covariance plus
+  the others' fused covariance is dropped, and the rest fused again.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ import numpy as np
 
 from vitlctl.core import so3
 
-GATE_CHI2_3DOF = 16.27  # 99.9 % quantile of chi-square with 3 dof
+GATE_CHI2_6DOF = 22.46  # 99.9 % quantile of chi-square with 6 dof
 
 
 @dataclass(frozen=True)
@@ -51,19 +53,30 @@ class FusedFix:
     used: tuple[int, ...]  # indices into the input list
 
 
-def _fuse(fixes: list[ComponentFix]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _residual(R: np.ndarray, p: np.ndarray, f: ComponentFix) -> np.ndarray:
+    """``[p_i - p, log(R^T R_i)]``: the component's pose about ``(R, p)``, in the covariance's convention."""
+    return np.concatenate([f.p - p, so3.log(np.ascontiguousarray(R.T @ f.R))])
+
+
+def _fuse(fixes: list[ComponentFix], iterations: int = 4) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     c = np.array([max(f.confidence, 1e-6) for f in fixes])
     rot_var = np.array([max(np.trace(f.cov[3:, 3:]), 1e-12) for f in fixes])
     w = c / rot_var
     M = sum(wi * f.R for wi, f in zip(w, fixes)) / w.sum()
     R = so3.project(np.ascontiguousarray(M))
-    A = [ci * np.linalg.inv(f.cov[:3, :3]) for ci, f in zip(c, fixes)]
-    A_sum = sum(A)
-    p = np.linalg.solve(A_sum, sum(a @ f.p for a, f in zip(A, fixes)))
-    info = sum(ci * np.linalg.inv(f.cov) for ci, f in zip(c, fixes))
+    A_p = [ci * np.linalg.inv(f.cov[:3, :3]) for ci, f in zip(c, fixes)]
+    p = np.linalg.solve(sum(A_p), sum(a @ f.p for a, f in zip(A_p, fixes)))
+    infos = [ci * np.linalg.inv(f.cov) for ci, f in zip(c, fixes)]
+    info = sum(infos)
     cov = np.linalg.inv(info)
+    for _ in range(iterations if len(fixes) > 1 else 0):
+        step = cov @ sum(a @ _residual(R, p, f) for a, f in zip(infos, fixes))
+        p = p + step[:3]
+        R = R @ so3.exp(np.ascontiguousarray(step[3:]))
+        if np.linalg.norm(step) < 1e-10:
+            break
     if len(fixes) > 1:
-        d = np.array([np.concatenate([f.p - p, so3.log(np.ascontiguousarray(R.T @ f.R))]) for f in fixes])
+        d = np.array([_residual(R, p, f) for f in fixes])
         wn = w / w.sum()
         n_eff = 1.0 / np.sum(wn**2)
         scatter = (d * wn[:, None]).T @ d
@@ -78,16 +91,11 @@ def fuse(fixes: list[ComponentFix], gate: bool = True) -> FusedFix | None:
     used = list(range(len(fixes)))
     R, p, cov = _fuse(fixes)
     while gate and len(used) >= 3:
-        worst, worst_d = -1, GATE_CHI2_3DOF
+        worst, worst_d = -1, GATE_CHI2_6DOF
         for k in used:
-            others = [fixes[j] for j in used if j != k]
-            Ro, po, covo = _fuse(others)
-            f = fixes[k]
-            dp = f.p - po
-            dth = so3.log(np.ascontiguousarray(Ro.T @ f.R))
-            d_pos = float(dp @ np.linalg.solve(f.cov[:3, :3] + covo[:3, :3], dp))
-            d_rot = float(dth @ np.linalg.solve(f.cov[3:, 3:] + covo[3:, 3:], dth))
-            d = max(d_pos, d_rot)
+            Ro, po, covo = _fuse([fixes[j] for j in used if j != k])
+            r = _residual(Ro, po, fixes[k])
+            d = float(r @ np.linalg.solve(fixes[k].cov + covo, r))
             if d > worst_d:
                 worst, worst_d = k, d
         if worst < 0:

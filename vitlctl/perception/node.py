@@ -34,7 +34,7 @@ def estimator_from_config(cfg: TnnmoPerceptionConfig, camera: Camera):
             sigma_max_px=cfg.sigma_max_px, sigma_floor_px=cfg.sigma_floor_px, use_hidden=cfg.use_hidden,
             weighted_pnp=cfg.weighted_pnp,
             min_points=cfg.min_points, max_rms_px=cfg.max_rms_px, cov_scale=cfg.cov_scale, threads=cfg.threads,
-            ship_reference_m=cfg.ship_reference_m,
+            ship_reference_m=cfg.ship_reference_m, T_BC=camera.T_BC, check_envelope=cfg.check_envelope,
         )
     except FileNotFoundError as exc:
         raise ConfigError(f"perception.checkpoint: {exc}") from None
@@ -45,7 +45,6 @@ class TnnmoPerception(GridPerception):
 
     def __init__(self, cfg: TnnmoPerceptionConfig, *, scheduling, vehicle=None, camera: Camera | None = None,
                  rng: np.random.Generator, period_s: float):
-        from vitlctl.perception.estimator import TnnmoEstimator
         from vitlctl.render.mesh import MeshRenderer
 
         render_camera = Camera.from_config(cfg.renderer.camera)

@@ -141,7 +141,7 @@ def save_checkpoint(path: Path, *, model: Tnnmo, ema: Tnnmo, opt, step: int, cfg
         "version": CHECKPOINT_VERSION, "step": step, "model_config": cfg.model.to_dict(), "train_config": asdict(cfg),
         "model": model.state_dict(), "ema": ema.state_dict(), "optimizer": opt.state_dict(),
         "numpy_rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state(), "history": history,
-        "elapsed_s": elapsed_s,
+        "elapsed_s": elapsed_s, "envelope": asdict(TRAIN_ENVELOPE),
     }, tmp)
     tmp.replace(path)
 
@@ -152,7 +152,8 @@ def export_weights(checkpoint: Path, out: Path, note: dict | None = None) -> Pat
     state = {k: (v.half() if v.is_floating_point() else v) for k, v in ck["ema"].items()}
     out.parent.mkdir(parents=True, exist_ok=True)
     torch.save({"version": CHECKPOINT_VERSION, "kind": "tnnmo-weights", "model_config": ck["model_config"],
-                "state_dict": state, "step": ck["step"], "train_config": ck["train_config"], "note": note or {}}, out)
+                "state_dict": state, "step": ck["step"], "train_config": ck["train_config"], "note": note or {},
+                "envelope": ck.get("envelope", asdict(TRAIN_ENVELOPE))}, out)
     return out
 
 

@@ -24,7 +24,6 @@ All processes share ``time.monotonic()`` (one machine); the run's clock is
 
 from __future__ import annotations
 
-import math
 import multiprocessing as mp
 import os
 import signal
@@ -416,22 +415,19 @@ def make_instance_estimator(cfg, instance: int):
     the pixels.
     """
     from vitlctl.config.schema import OraclePerceptionConfig
-    from vitlctl.core import sensors
+    from vitlctl.nodes.perception import oracle_fix
     from vitlctl.seeding import component_rng
 
     pc = cfg.perception
     if isinstance(pc, OraclePerceptionConfig):
         rng = component_rng(cfg.seed, f"oracle-instance-{instance}")
-        ref = np.asarray(pc.ship_reference_m, dtype=float)
-        sig = math.radians(pc.attitude_sigma_deg)
 
         def oracle(img):
             t_end = time.perf_counter() + max(0.0, pc.inference_s + pc.inference_jitter_s * rng.standard_normal())
-            p, r, cov = sensors.oracle_fix_noise(img.p_SC, img.R_SC, ref, pc.depth_error_pct / 100.0,
-                                                 pc.lateral_error_pct / 100.0, sig, rng)
+            p, r, cov = oracle_fix(pc, img.p_SC, img.R_SC, rng)
             while time.perf_counter() < t_end:  # the instance is busy for its inference time
                 time.sleep(min(0.005, max(0.0, t_end - time.perf_counter())))
-            return p, r, cov * pc.reported_cov_scale, "oracle"
+            return p, r, cov, "oracle"
 
         return oracle
     import torch
