@@ -11,6 +11,7 @@ defaults:
   - perception: tnnmo
   - scheduling: grid
   - renderer: mesh
+  - failsafe: default
   - _self_
 
 seed: 0

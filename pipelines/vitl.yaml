@@ -6,7 +6,7 @@
 name: vitl
 roles:
   plant: the vehicle and its sensors (the physical quadrotor and motion capture in the lab)
-  onboard: the flight computer (estimator, controller, mission)
+  onboard: the flight computer (estimator, failsafe, controller, mission)
 topics:
   truth: State
   imu: ImuSample
@@ -15,6 +15,9 @@ topics:
   estimate: Estimate
   command: Command
   fix: PoseMeasurement
+  dkf: FixOutcome
+  estimate_cov: Covariance
+  failsafe: Event
   events: Event
 nodes:
   - {name: plant, role: plant, built_from: hardware}
@@ -23,4 +26,5 @@ nodes:
   - {name: perception, role: onboard, built_from: perception}
   - {name: mission, role: onboard, built_from: mission}
   - {name: estimator, role: onboard, built_from: estimator}
+  - {name: failsafe, role: onboard, built_from: failsafe}
   - {name: controller, role: onboard, built_from: controller}

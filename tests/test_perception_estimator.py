@@ -147,3 +147,29 @@ def test_tnnmo_perception_node_publishes_late_fixes_of_the_rendered_frames():
         assert np.linalg.norm(m.p - p_true) < 0.3
     s = node.summary()
     assert s["fixes"] == len(fixes) and set(s["no_fix"]) >= {"blank", "pnp_failed"}
+
+
+def test_beyond_its_training_envelope_it_says_no_fix_rather_than_a_wrong_one(estimator, renderer):
+    """The outback leg flown 15 m out (past the envelope's x = -9 m): the frames there used to give fixes 2-11 m
+    and 5-45 deg off with confident covariances.  Now every frame gives no fix or a correct one, never a gross error."""
+    rng = np.random.default_rng(15)
+    reasons = []
+    for x in np.arange(-9.5, -15.01, -0.5):
+        T_SB = Pose.from_xyz_rpy_deg([x, 0.0, 1.0], [0.0, 0.0, 0.0])
+        frame = renderer.render_body(T_SB, rng)
+        d = estimator.estimate_detailed(frame.image, 0.0)
+        reasons.append(d.reason)
+        if d.fix is not None:
+            e_m, pct, deg = pose_errors(frame.T_SC, d.fix.R, d.fix.p)
+            assert e_m < 0.5 and deg < 3.0, (x, e_m, deg)
+    assert sum(r != "" for r in reasons) >= 10, reasons  # it knows it does not know
+    assert set(reasons) <= {"", "components_disagree", "outside_envelope", "pnp_failed", "no_confident_component"}
+
+
+def test_the_evaluation_counts_correct_fixes_and_gross_errors_apart(estimator, renderer):
+    res = evaluate(estimator, n=12, seed=EVAL_SEED + 1, renderer=renderer)
+    assert res["detection_rate"] + res["gross_error_rate"] == pytest.approx(res["fix_rate"])
+    assert res["gross_errors"] == 0 and res["outside_envelope"] == 0
+    assert 2.0 < res["landing_range_m_median"] < res["range_m_median"]  # the landing spot is nearer than the reference
+    assert res["position_error_pct_landing_range_median"] > res["position_error_pct_range_median"]
+    assert res["position_error_m_median"] < 0.1

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from vitlctl.config import compose, validate
-from vitlctl.core.trajectory import Leg, move_duration, plan_mission
+from vitlctl.core.trajectory import Leg, move_duration, plan_mission, stop_and_land
 from vitlctl.nodes.mission import plan
 
 
@@ -132,3 +132,43 @@ def test_pace_keeps_simulated_time_on_the_wall_clock(tmp_path):
                             "run.record=false", "estimator=truth"]), tmp_path).metrics
     wall = time.monotonic() - t0
     assert wall > m["duration_s"] / 4 * 0.95
+
+
+@pytest.mark.parametrize("t", [4.5, 6.0, 14.0, 19.0, 30.0, 45.0])  # climbing, mid-climb, hover, leg start, mid-leg
+def test_stop_and_land_stops_where_it_is_smoothly(outback, t):
+    """The failsafe's trajectory: unchanged up to t, then a stop within a few seconds (not the rest of the move),
+    continuous through snap, within the acceleration limit, a hover and a landing right there."""
+    cfg, traj = outback
+    m = cfg.mission
+    ground = cfg.vehicle.gear_height_m
+    stop = stop_and_land(traj, t, m.climb_speed_mps, m.accel_limit_mps2, ground, land_push_m=m.land_push_m)
+    before = np.linspace(0.0, t, 400)
+    assert np.abs(stop.sample(before).pos - traj.sample(before).pos).max() < 1e-9
+    eps = 1e-7
+    for t_join in [t] + [seg.t0 for seg in stop.segments if seg.t0 > t]:
+        a, b = stop.sample([t_join - eps]), stop.sample([t_join + eps])
+        for name in ("pos", "vel", "acc", "jerk", "snap"):
+            assert np.abs(getattr(a, name) - getattr(b, name)).max() < 1e-3, (t_join, name)
+    assert stop.peak_accel_mps2() <= m.accel_limit_mps2 + 1e-6
+    now = traj.sample([t])
+    phases = [seg.phase for seg in stop.segments if seg.t0 >= t - 1e-9]
+    moving = np.linalg.norm(now.vel[0]) > 1e-9 or np.linalg.norm(now.acc[0]) > 1e-9
+    assert phases == (["stop", "hover", "land"] if moving else ["hover", "land"]), phases
+    stop_seg = [seg for seg in stop.segments if seg.phase == "stop"]
+    if stop_seg:
+        assert stop_seg[0].duration_s <= 3.0  # a few seconds, however long the move had to go
+        speed = np.linalg.norm(now.vel[0])
+        assert np.linalg.norm(np.subtract(stop_seg[0].end, now.pos[0])) <= 0.5 * speed * stop_seg[0].duration_s + 1e-9
+    end = stop.sample([stop.duration_s])
+    assert np.allclose(end.pos[0][:2], stop.segments[-1].start[:2]) and np.isclose(end.pos[0][2], ground - m.land_push_m)
+    assert np.abs(end.vel[0]).max() < 1e-12
+    t_grid = np.linspace(t, stop.duration_s, 3000)
+    dense = stop.sample(t_grid)
+    assert np.linalg.norm(dense.pos[:, :2] - now.pos[0][:2], axis=1).max() < 0.5  # it lands where it was
+
+
+def test_stop_and_land_keeps_a_landing_under_way(outback):
+    cfg, traj = outback
+    land = [seg for seg in traj.segments if seg.phase == "land"][0]
+    t = land.t0 + 0.3 * land.duration_s
+    assert stop_and_land(traj, t, 0.3, 1.0, cfg.vehicle.gear_height_m) is traj

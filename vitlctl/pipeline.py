@@ -78,7 +78,7 @@ def check_graph(graph: Graph, built: dict[str, Node]) -> list[Node]:
         for t in n.subscribes:
             if t not in graph.topics:
                 raise ConfigError(f"pipeline {graph.name}: node {n.name!r} reads undeclared topic {t!r}")
-            if t not in produced:
+            if t not in produced and t not in n.optional:
                 raise ConfigError(f"pipeline {graph.name}: nothing publishes {t!r}, which {n.name!r} reads")
     return ordered
 
@@ -162,6 +162,7 @@ def build_flight(cfg: VitlConfig) -> Flight:
         rng=component_rng(cfg.seed, "perception"), period_s=dt,
     )
     built["estimator"] = build(cfg.estimator, vehicle=vehicle, ship=ship, period_s=dt, camera=camera)
+    built["failsafe"] = build(cfg.failsafe, period_s=dt)
     built["controller"] = build(cfg.controller, vehicle=vehicle)
     graph = load_graph("vitl")
     return Flight(cfg, vehicle, trajectory, runtime, check_graph(graph, built), mission, graph)
@@ -215,7 +216,9 @@ def stop_when(flight: Flight, control: FlightControl | None = None, abort_tracki
         return "aborted" if control is not None and control.abort_requested else None
 
     def mission_complete(t: float) -> str | None:
-        return "mission_complete" if flight.mission.complete(t) else None
+        if not flight.mission.complete(t):
+            return None
+        return "failsafe_landed" if flight.mission.failsafe is not None else "mission_complete"
 
     every = max(1, int(round(0.1 / flight.runtime.dt_s)))
     count = [0]
@@ -302,6 +305,8 @@ def run_flight(cfg: DictConfig, out_dir: Path, record: bool | None = None, extra
     perception = summaries.get("perception")
     if perception:
         metrics["timing"] = perception
+    if "failsafe" in summaries:
+        metrics["failsafe"] = summaries["failsafe"]
     metrics.update(
         {
             "duration_s": outcome.t_end,
@@ -352,6 +357,8 @@ def run_flight_realtime(typed: VitlConfig, out_dir: Path, kill_instance_at: tupl
         metrics["consistency"] = consistency_of(nees[(t_nees >= hist.t[0] - 1e-9) & (t_nees <= hist.t[-1] + 1e-9)])
     fc = info["status"].get("fc", {})
     est = fc.get("estimator", {})
+    if "failsafe" in fc:
+        metrics["failsafe"] = fc["failsafe"]
     if "consistency" in metrics:
         metrics["consistency"].update({k: est[k] for k in ("rejected", "fixes_applied", "mode") if k in est})
     timing = {"deadline_misses_200hz": fc.get("deadline_misses_200hz", 0)}

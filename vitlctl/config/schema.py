@@ -199,6 +199,20 @@ class DkfEstimatorConfig:
     cov_rate_hz: float = fld(20.0, "rate of the full covariance on /estimate_cov (for NEES)", unit="Hz", ge=0)
 
 
+# --------------------------------------------------------------------------- failsafe
+
+
+@dataclass
+class FailsafeConfig:
+    """The flight computer's failsafe: stop and land where it is when vision is lost (``vitlctl.nodes.failsafe``)."""
+
+    _target_: str = "vitlctl.nodes.failsafe.FailsafeNode"
+    vision_timeout_s: float = fld(2.0, "land when no fix has been accepted for this long while flying (0: never)",
+                                  unit="s", ge=0)
+    max_position_sigma_m: float = fld(1.0, "land when the estimate's position sigma (largest axis) exceeds this "
+                                           "(0: never)", unit="m", ge=0)
+
+
 # --------------------------------------------------------------------------- runtime
 
 
@@ -249,6 +263,7 @@ class VitlConfig:
     perception: Any = MISSING
     scheduling: Any = MISSING
     renderer: Any = MISSING  # also holds the camera (intrinsics and T_BC) that every component uses
+    failsafe: FailsafeConfig = MISSING
     mission: MissionConfig = field(default_factory=MissionConfig)
     ship: ShipConfig = field(default_factory=ShipConfig)
     run: RunConfig = field(default_factory=RunConfig)
@@ -267,6 +282,7 @@ GROUP_SCHEMAS: dict[str, dict[str, type]] = {
     "perception": {"oracle": OraclePerceptionConfig, "tnnmo": TnnmoPerceptionConfig},
     "scheduling": {"grid": GridSchedulingConfig},
     "renderer": {"mesh": MeshRendererConfig, "gaussian": GaussianRendererConfig},
+    "failsafe": {"default": FailsafeConfig},
 }
 
 
@@ -287,6 +303,7 @@ __all__ = [
     "TruthEstimatorConfig",
     "MocapEstimatorConfig",
     "DkfEstimatorConfig",
+    "FailsafeConfig",
     "SimRuntimeConfig",
     "GridSchedulingConfig",
     "OraclePerceptionConfig",

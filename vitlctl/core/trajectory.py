@@ -39,17 +39,60 @@ _PEAK_ACC = float(np.max(np.abs(_smootherstep(_UGRID)[2])))
 
 @dataclass(frozen=True)
 class Segment:
-    """A rest-to-rest move from ``start`` to ``end`` over ``[t0, t0 + duration_s]``."""
+    """A move from ``start`` to ``end`` over ``[t0, t0 + duration_s]``.
+
+    Rest-to-rest along the smootherstep unless ``poly`` is given: then the
+    position is ``sum_k poly[k] u^k`` (10 coefficient rows of 3, u in [0, 1]),
+    which can leave or reach any state (a stop from mid-move).
+    """
 
     phase: str
     t0: float
     duration_s: float
     start: tuple[float, float, float]
     end: tuple[float, float, float]
+    poly: tuple[tuple[float, float, float], ...] | None = None
 
     @property
     def t1(self) -> float:
         return self.t0 + self.duration_s
+
+
+_POW = np.arange(10)
+_FALLING = np.array([[np.prod(np.arange(k - n + 1, k + 1)) if k >= n else 0.0 for k in range(10)] for n in range(5)])
+"""``_FALLING[n, k] = k! / (k - n)!``: the n-th derivative of u^k is ``_FALLING[n, k] u^(k - n)``."""
+
+
+def _poly_derivatives(coef: np.ndarray, u: np.ndarray, T: float):
+    """Position and its first four time derivatives of ``sum_k coef[k] u^k`` with ``u = (t - t0) / T``."""
+    out = []
+    for n in range(5):
+        powers = np.where(_POW >= n, u[:, None] ** np.maximum(_POW - n, 0), 0.0)  # (m, 10)
+        out.append((powers * _FALLING[n]) @ coef / T**n)
+    return out
+
+
+def _smootherstep_poly(start, end, ratio: float) -> np.ndarray:
+    """The smootherstep move ``start -> end`` over its first ``ratio`` of time, as coefficients in its own u."""
+    d = np.subtract(end, start)
+    c = np.zeros((10, 3))
+    c[0] = start
+    for k, a in zip(range(5, 10), (126.0, -420.0, 540.0, -315.0, 70.0)):
+        c[k] = a * ratio**k * d
+    return c
+
+
+def stop_poly(p0, v0, a0, j0, s0, p1, T: float) -> np.ndarray:
+    """Degree-9 coefficients from the state ``(p0, v0, a0, j0, s0)`` to rest at ``p1`` in ``T`` seconds."""
+    A = np.zeros((10, 10))
+    b = np.zeros((10, 3))
+    for n, val in enumerate((p0, v0, a0, j0, s0)):  # at u = 0: d^n p / du^n = n! c_n = T^n x^(n)
+        A[n, n] = _FALLING[n, n]
+        b[n] = np.asarray(val, dtype=float) * T**n
+    for n in range(5):  # at u = 1: position p1, derivatives zero
+        A[5 + n] = _FALLING[n]
+    b[5] = p1
+    return np.linalg.solve(A, b)
 
 
 @dataclass(frozen=True)
@@ -101,6 +144,11 @@ class Trajectory:
             sel = idx == k
             if not np.any(sel):
                 continue
+            if seg.poly is not None:
+                u = np.clip((t[sel] - seg.t0) / seg.duration_s, 0.0, 1.0)
+                pos[sel], vel[sel], acc[sel], jerk[sel], snap[sel] = _poly_derivatives(
+                    np.asarray(seg.poly), u, seg.duration_s)
+                continue
             p0 = np.asarray(seg.start)
             d = np.asarray(seg.end) - p0
             if seg.duration_s <= 0.0 or not np.any(d):
@@ -116,13 +164,23 @@ class Trajectory:
             snap[sel] = (s4 / T**4)[:, None] * d
         return TrajectorySample(t, pos, vel, acc, jerk, snap, idx)
 
+    def _poly_peak(self, which: int) -> float:
+        peaks = [0.0]
+        for s in self.segments:
+            if s.poly is not None and s.duration_s > 0:
+                d = _poly_derivatives(np.asarray(s.poly), _UGRID[::10], s.duration_s)[which]
+                peaks.append(float(np.max(np.linalg.norm(d, axis=1))))
+        return max(peaks)
+
     def peak_speed_mps(self) -> float:
-        return max((float(np.linalg.norm(np.subtract(s.end, s.start))) * _PEAK_VEL / s.duration_s
-                    for s in self.segments if s.duration_s > 0), default=0.0)
+        return max(max((float(np.linalg.norm(np.subtract(s.end, s.start))) * _PEAK_VEL / s.duration_s
+                        for s in self.segments if s.duration_s > 0 and s.poly is None), default=0.0),
+                   self._poly_peak(1))
 
     def peak_accel_mps2(self) -> float:
-        return max((float(np.linalg.norm(np.subtract(s.end, s.start))) * _PEAK_ACC / s.duration_s**2
-                    for s in self.segments if s.duration_s > 0), default=0.0)
+        return max(max((float(np.linalg.norm(np.subtract(s.end, s.start))) * _PEAK_ACC / s.duration_s**2
+                        for s in self.segments if s.duration_s > 0 and s.poly is None), default=0.0),
+                   self._poly_peak(2))
 
 
 def land_after(traj: Trajectory, t: float, climb_speed_mps: float, accel_limit_mps2: float, ground_z_m: float,
@@ -143,6 +201,55 @@ def land_after(traj: Trajectory, t: float, climb_speed_mps: float, accel_limit_m
         keep[-1] = Segment(seg.phase, seg.t0, max(0.0, t - seg.t0), seg.start, seg.end)
     here = keep[-1].end
     t1 = keep[-1].t1
+    if hover_s > 0:
+        keep.append(Segment("hover", t1, float(hover_s), here, here))
+        t1 += hover_s
+    down = (here[0], here[1], ground_z_m - land_push_m)
+    keep.append(Segment("land", t1, move_duration(here[2] - down[2], climb_speed_mps, accel_limit_mps2), here, down))
+    return Trajectory(tuple(keep), traj.yaw_rad)
+
+
+def stop_and_land(traj: Trajectory, t: float, climb_speed_mps: float, accel_limit_mps2: float, ground_z_m: float,
+                  hover_s: float = 1.0, land_push_m: float = 0.0, phase: str = "stop") -> Trajectory:
+    """The trajectory up to ``t``, then a smooth stop as soon as the limits allow, a hover and a landing there.
+
+    What a failsafe flies: unlike ``land_after`` it does not finish the
+    current move (a leg may have many metres to go).  The stop is a degree-9
+    polynomial from the state at ``t`` (position through snap, so the
+    controller's feed-forward sees no step) to rest, over the shortest
+    duration (at least 1 s, in 0.1 s steps) whose peak acceleration stays within
+    ``accel_limit_mps2``; it comes to rest half-way along what the velocity at
+    ``t`` would cover in that time.  A landing already under way is kept.
+    """
+    idx = int(traj.segment_index(np.array([t]))[0])
+    if idx >= len(traj.segments) or traj.segments[idx].phase == "land":
+        return traj
+    seg = traj.segments[idx]
+    keep = list(traj.segments[:idx])
+    if t > seg.t0:  # the part of the current move already flown, re-timed to end at t
+        if seg.poly is not None:
+            ratio = (t - seg.t0) / seg.duration_s
+            coef = np.asarray(seg.poly) * (ratio ** np.arange(10))[:, None]
+        elif seg.start != seg.end and seg.duration_s > 0:
+            coef = _smootherstep_poly(seg.start, seg.end, (t - seg.t0) / seg.duration_s)
+        else:
+            coef = None
+        keep.append(Segment(seg.phase, seg.t0, t - seg.t0, seg.start, seg.end,
+                            None if coef is None else tuple(map(tuple, coef))))
+    now = traj.sample([t])
+    p0, v0, a0, j0, s0 = (x[0] for x in (now.pos, now.vel, now.acc, now.jerk, now.snap))
+    here = tuple(map(float, p0))
+    t1 = t
+    if np.linalg.norm(v0) > 1e-9 or np.linalg.norm(a0) > 1e-9:
+        for T in np.arange(1.0, 30.01, 0.1):
+            p1 = p0 + 0.5 * v0 * T
+            coef = stop_poly(p0, v0, a0, j0, s0, p1, float(T))
+            acc = _poly_derivatives(coef, _UGRID[::10], float(T))[2]
+            if np.max(np.linalg.norm(acc, axis=1)) <= accel_limit_mps2:
+                break
+        here = tuple(map(float, p1))
+        keep.append(Segment(phase, t, float(T), tuple(map(float, p0)), here, tuple(map(tuple, coef))))
+        t1 = t + float(T)
     if hover_s > 0:
         keep.append(Segment("hover", t1, float(hover_s), here, here))
         t1 += hover_s

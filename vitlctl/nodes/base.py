@@ -16,6 +16,7 @@ class Node:
     name: str = "node"
     period_s: float | None = None
     subscribes: tuple[str, ...] = ()
+    optional: tuple[str, ...] = ()  # subscribed topics that some configurations publish and others do not
     publishes: tuple[str, ...] = ()
 
     def on_message(self, topic: str, msg: Any, t: float) -> None:

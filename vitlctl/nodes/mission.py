@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from vitlctl.config.schema import MissionConfig
-from vitlctl.core.trajectory import Leg, Trajectory, land_after, plan_mission
+from vitlctl.core.trajectory import Leg, Trajectory, land_after, plan_mission, stop_and_land
 from vitlctl.messages import Desired, Event
 from vitlctl.nodes.base import Bus, Node
 
@@ -31,6 +31,7 @@ class MissionNode(Node):
     """Samples the trajectory on its tick grid once, then publishes one sample per tick."""
 
     name = "mission"
+    subscribes = ("failsafe",)
     publishes = ("desired", "events")
 
     def __init__(self, cfg: MissionConfig, trajectory: Trajectory, period_s: float, gear_height_m: float = 0.0):
@@ -41,6 +42,8 @@ class MissionNode(Node):
         self._use(trajectory)
         self.phase = self._names[0]
         self._land_requested = False
+        self._stop_requested: Event | None = None
+        self.failsafe: Event | None = None  # the failsafe that made this mission stop and land
 
     def _use(self, trajectory: Trajectory) -> None:
         self.trajectory = trajectory
@@ -53,7 +56,18 @@ class MissionNode(Node):
         """Finish the current move, hover, land there (thread-safe: a flag read on the next tick)."""
         self._land_requested = True
 
+    def on_message(self, topic: str, msg: Event, t: float) -> None:
+        if self.failsafe is None and self._stop_requested is None:
+            self._stop_requested = msg  # a failsafe: stop where it is and land (on the next tick)
+
     def tick(self, t: float, bus: Bus) -> None:
+        if self._stop_requested is not None:
+            self.failsafe, self._stop_requested = self._stop_requested, None
+            self._land_requested = False
+            self._use(stop_and_land(self.trajectory, t, self.cfg.climb_speed_mps, self.cfg.accel_limit_mps2,
+                                    self.gear_height_m, land_push_m=self.cfg.land_push_m))
+            bus.publish("events", Event(t, "failsafe_landing", f"{self.failsafe.kind}: stopping after {self.phase}, "
+                                                               f"landing there"))
         if self._land_requested:
             self._land_requested = False
             self._use(land_after(self.trajectory, t, self.cfg.climb_speed_mps, self.cfg.accel_limit_mps2,

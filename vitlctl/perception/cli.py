@@ -112,24 +112,34 @@ def eval_perception_cmd(
     seed: int = typer.Option(None, help="Seed of the held-out frames (default: data.EVAL_SEED)."),
     checkpoint: Path = typer.Option(None, help="TNN-MO checkpoint (default: the shipped checkpoints/tnnmo_cpu.pt)."),
     threads: int = typer.Option(2, help="torch threads."),
+    cov_scale: float = typer.Option(None, help="Scale of the fixes' covariance (default: perception=tnnmo's)."),
+    calibration: bool = typer.Option(False, "--calibration", help="Use the calibration frames (data.CALIBRATION_SEED) "
+                                     "instead of the held-out ones: the per-frame covariance scale is measured there."),
 ):
-    """Pose error (% of range, deg) and detection rate on renders the model never saw; table + JSON."""
+    """Pose error (m, % of range, deg), correct-fix rate, gross errors and NEES on renders the model never saw."""
     from rich.progress import Progress
 
-    from vitlctl.perception.data import EVAL_SEED
+    from vitlctl.perception.config import TnnmoPerceptionConfig
+    from vitlctl.perception.data import CALIBRATION_SEED, EVAL_SEED
     from vitlctl.perception.estimator import TnnmoEstimator
     from vitlctl.perception.eval import evaluate, print_table
 
     if n <= 0:
         _fail(f"-n: must be > 0, got {n}")
+    if calibration and seed is not None:
+        _fail("--calibration and --seed: give one of them")
+    if seed is None:
+        seed = CALIBRATION_SEED if calibration else EVAL_SEED
+    scale = TnnmoPerceptionConfig().cov_scale if cov_scale is None else cov_scale
+    if not scale > 0:
+        _fail(f"--cov-scale: must be > 0, got {scale}")
     try:
-        est = TnnmoEstimator(checkpoint, threads=threads)
+        est = TnnmoEstimator(checkpoint, threads=threads, cov_scale=scale)
     except FileNotFoundError as exc:
         _fail(str(exc))
     with Progress(console=console, transient=True) as bar:
         task = bar.add_task("evaluating", total=n)
-        res = evaluate(est, n=n, seed=EVAL_SEED if seed is None else seed,
-                       progress=lambda i, _n: bar.update(task, completed=i))
+        res = evaluate(est, n=n, seed=seed, progress=lambda i, _n: bar.update(task, completed=i))
     print_table(res, console)
     json_path.parent.mkdir(parents=True, exist_ok=True)
     json_path.write_text(json.dumps(res, indent=2))

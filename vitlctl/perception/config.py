@@ -32,7 +32,9 @@ class TnnmoPerceptionConfig:
     use_hidden: bool = fld(False, "also use confident keypoints the network predicts as occluded")
     weighted_pnp: bool = fld(True, "refine each component's pose on the sigma-weighted, Huber-robust reprojection error")
     min_points: int = fld(6, "keypoints a component needs for its PnP", ge=6)
-    max_rms_px: float = fld(8.0, "a component whose PnP reprojection RMS exceeds this is rejected", unit="px", gt=0)
+    max_rms_px: float = fld(2.5, "a component whose PnP reprojection RMS (median) exceeds this is rejected: inside "
+                                 "the training envelope the components reproject within ~1 px, beyond it the "
+                                 "network's keypoints stop fitting the ship (3-7 px)", unit="px", gt=0)
     cov_scale: float = fld(60.0, "scale of the PnP covariance the fixes report: the keypoint errors are correlated, "
                                  "so the independent-pixel covariance is ~60x too small (median NEES 337 -> ~6 on "
                                  "held-out tuning frames, seed EVAL_SEED + 10)", gt=0)

@@ -49,14 +49,15 @@ class PoseEnvelope:
     pitch_deg: tuple[float, float] = (-10.0, 10.0)
     wild_fraction: float = 0.03
 
-    def contains(self, T_SB: Pose) -> bool:
-        """Whether a body pose lies inside the ranges (the wild frames aside)."""
+    def contains(self, T_SB: Pose, margin_m: float = 0.0, margin_deg: float = 0.0) -> bool:
+        """Whether a body pose lies inside the ranges (the wild frames aside), widened by the margins."""
         from vitlctl.core import so3
 
         roll, pitch, yaw = np.degrees(so3.to_rpy(np.ascontiguousarray(T_SB.R, dtype=float)))
         vals = (T_SB.p[0], T_SB.p[1], T_SB.p[2], yaw, roll, pitch)
         ranges = (self.x_m, self.y_m, self.z_m, self.yaw_deg, self.roll_deg, self.pitch_deg)
-        return all(lo <= v <= hi for v, (lo, hi) in zip(vals, ranges))
+        margins = (margin_m,) * 3 + (margin_deg,) * 3
+        return all(lo - m <= v <= hi + m for v, (lo, hi), m in zip(vals, ranges, margins))
 
     @staticmethod
     def from_dict(d: dict) -> "PoseEnvelope":

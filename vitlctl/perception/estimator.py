@@ -15,7 +15,9 @@ Every frame that does not give a fix is counted in ``no_fix`` by reason:
 ``wrong_size``   (H, W) other than the camera's
 ``blank``        (near-)uniform: nothing to see
 ``no_confident_component``  no component present with enough confident keypoints
-``pnp_failed``   every candidate component failed PnP (or its checks)
+``pnp_failed``   every candidate component failed PnP (or its checks: reprojection RMS above ``max_rms_px``)
+``components_disagree``  the components left after the fusion's outlier gate still disagree beyond
+                 their covariances (two that disagree cannot be told apart)
 ``implausible``  the fused pose is non-finite, far from the ship, or its covariance is not positive definite
 ``outside_envelope``  the fused pose puts the vehicle outside the pose envelope the network was trained on
                  (``data.PoseEnvelope``, stored with the checkpoint): there its keypoints are not to be
@@ -37,6 +39,7 @@ import torch
 
 from vitlctl.frames import Pose
 from vitlctl.messages import PoseMeasurement
+from vitlctl.perception.config import TnnmoPerceptionConfig
 from vitlctl.perception.data import TRAIN_ENVELOPE, PoseEnvelope
 from vitlctl.perception.fusion import ComponentFix, FusedFix, fuse
 from vitlctl.perception.pnp import MIN_POINTS, PnpResult, solve_component
@@ -45,9 +48,12 @@ from vitlctl.scene.ship import build_ship
 REPO = Path(__file__).resolve().parents[2]
 DEFAULT_CHECKPOINT = REPO / "checkpoints" / "tnnmo_cpu.pt"
 TRUNCATED_ROWS = 16
-DEFAULT_COV_SCALE = 60.0
+DEFAULT_COV_SCALE = TnnmoPerceptionConfig.cov_scale  # the calibrated default of perception=tnnmo
+ENVELOPE_MARGIN_M = 0.2
+ENVELOPE_MARGIN_DEG = 2.0
 NO_FIX_REASONS = ("wrong_type", "nonfinite", "wrong_dtype", "wrong_shape", "truncated", "wrong_size", "blank",
-                  "no_confident_component", "pnp_failed", "implausible", "outside_envelope", "internal_error")
+                  "no_confident_component", "pnp_failed", "components_disagree", "implausible", "outside_envelope",
+                  "internal_error")
 
 
 @dataclass
@@ -83,7 +89,7 @@ class TnnmoEstimator:
                  image_size: tuple[int, int] = (480, 640), presence_threshold: float = 0.5,
                  visibility_threshold: float = 0.5, sigma_max_px: float = 8.0, sigma_floor_px: float = 0.5,
                  use_hidden: bool = False, weighted_pnp: bool = True, min_points: int = MIN_POINTS,
-                 max_rms_px: float = 8.0,
+                 max_rms_px: float = 2.5,
                  cov_scale: float = DEFAULT_COV_SCALE, threads: int = 0, source: str = "tnnmo",
                  ship_reference_m=(8.0, 0.0, 2.5), max_range_m: float = 80.0, T_BC: Pose | None = None,
                  envelope: PoseEnvelope | None = None, check_envelope: bool = True):
@@ -212,6 +218,9 @@ class TnnmoEstimator:
             self.no_fix["pnp_failed"] += 1
             return EstimateDetail(None, "pnp_failed", comps, net["presence"])
         fused = fuse(fixes)
+        if not fused.consistent:
+            self.no_fix["components_disagree"] += 1
+            return EstimateDetail(None, "components_disagree", comps, net["presence"], fused)
         cov = fused.cov * self.cov_scale
         ok = (np.all(np.isfinite(fused.R)) and np.all(np.isfinite(fused.p)) and np.all(np.isfinite(cov))
               and np.linalg.norm(fused.p - self.ship_reference) < self.max_range_m)
@@ -223,7 +232,9 @@ class TnnmoEstimator:
         if not ok:
             self.no_fix["implausible"] += 1
             return EstimateDetail(None, "implausible", comps, net["presence"], fused)
-        if self.check_envelope and not self.envelope.contains(Pose(fused.R, fused.p).compose(self.T_CB)):
+        # a margin of a few sigma: a vehicle resting on the deck (the envelope's lowest height) is inside
+        if self.check_envelope and not self.envelope.contains(Pose(fused.R, fused.p).compose(self.T_CB),
+                                                              ENVELOPE_MARGIN_M, ENVELOPE_MARGIN_DEG):
             self.no_fix["outside_envelope"] += 1
             return EstimateDetail(None, "outside_envelope", comps, net["presence"], fused)
         self.fixes += 1

@@ -20,7 +20,10 @@ information ``A_i = c_i Sigma_i^-1``:
   covariances claim, the fix says so.
 * **outliers**: with three or more components, the one whose pose lies
   furthest beyond a chi-square gate (99.9 %, 6 dof) of its own covariance plus
-  the others' fused covariance is dropped, and the rest fused again.
+  the others' fused covariance is dropped, and the rest fused again.  The
+  result reports the chi-square of the components it kept about the fused
+  pose (``FusedFix.consistent``): two components that disagree cannot be told
+  apart, and the estimator then gives no fix.
 """
 
 from __future__ import annotations
@@ -51,6 +54,15 @@ class FusedFix:
     p: np.ndarray
     cov: np.ndarray
     used: tuple[int, ...]  # indices into the input list
+    chi2: float = 0.0  # sum over the used components of r_i^T A_i r_i about the fused pose
+    dof: int = 0  # its degrees of freedom, 6 (n_used - 1)
+
+    @property
+    def consistent(self) -> bool:
+        """Whether the used components agree within their covariances (chi-square at 99.9 %)."""
+        from scipy.stats import chi2
+
+        return self.dof == 0 or self.chi2 <= float(chi2.ppf(0.999, self.dof))
 
 
 def _residual(R: np.ndarray, p: np.ndarray, f: ComponentFix) -> np.ndarray:
@@ -102,4 +114,9 @@ def fuse(fixes: list[ComponentFix], gate: bool = True) -> FusedFix | None:
             break
         used.remove(worst)
         R, p, cov = _fuse([fixes[j] for j in used])
-    return FusedFix(R, p, cov, tuple(used))
+    spread = 0.0
+    for j in used:
+        f = fixes[j]
+        r = _residual(R, p, f)
+        spread += max(f.confidence, 1e-6) * float(r @ np.linalg.solve(f.cov, r))
+    return FusedFix(R, p, cov, tuple(used), spread, 6 * (len(used) - 1))

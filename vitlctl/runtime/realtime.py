@@ -470,7 +470,8 @@ def run_fc(spec: ProcessSpec) -> None:
     mission = MissionNode(cfg.mission, traj, rt.dt_s, vehicle.gear_height)
     estimator = build(cfg.estimator, vehicle=vehicle, ship=ship_pose(cfg), period_s=rt.dt_s, camera=camera)
     controller = build(cfg.controller, vehicle=vehicle)
-    nodes = [mission, estimator, controller]
+    failsafe = build(cfg.failsafe, period_s=rt.dt_s)
+    nodes = [mission, estimator, failsafe, controller]  # the graph's onboard order
     wanted = sorted(set(estimator.subscribes) | {"imu"})
     plant_sub = Subscriber(ctx, [spec.endpoints["plant"]], wanted, keys)
     inst_eps = [ep for name, ep in spec.endpoints.items() if name.startswith("instance-")]
@@ -501,7 +502,10 @@ def run_fc(spec: ProcessSpec) -> None:
                     misses += 1
                 if not finished and mission.complete(msg.t):
                     finished = True
-                    pub.send("events", Event(msg.t, "mission_complete", "the mission's last phase ended"))
+                    if mission.failsafe is not None:
+                        pub.send("events", Event(msg.t, "failsafe_landed", mission.failsafe.detail))
+                    else:
+                        pub.send("events", Event(msg.t, "mission_complete", "the mission's last phase ended"))
         now = clock.now()
         if now >= next_status:
             next_status = now + 1.0 / rt.status_rate_hz
@@ -513,6 +517,7 @@ def run_fc(spec: ProcessSpec) -> None:
                              "delay_p95_s": float(np.percentile(d, 95))})
             if hasattr(estimator, "summary"):
                 vals["estimator"] = estimator.summary()
+            vals["failsafe"] = failsafe.summary()
             _status(pub, clock, "fc", vals)
             stop = False
             for _topic, cm in control.drain():
@@ -717,11 +722,12 @@ class Supervisor:
                 for topic, msg in status.drain():
                     if topic.startswith("status.") and msg.t >= 0:
                         self.status[msg.role] = msg.values
-                    elif topic == "events" and msg.kind == "mission_complete":
-                        reason = "mission_complete"
+                    elif topic == "events" and msg.kind in ("mission_complete", "failsafe_landed"):
+                        reason = msg.kind
                 if control is not None and control.abort_requested:
                     reason = "aborted"
-                if reason in ("mission_complete", "aborted") or interrupted[0] or now > self.rt.max_duration_s:
+                if (reason in ("mission_complete", "failsafe_landed", "aborted") or interrupted[0]
+                        or now > self.rt.max_duration_s):
                     if interrupted[0]:
                         reason = "interrupted"
                     break

@@ -1,0 +1,119 @@
+"""The flight computer's failsafe: vision lost or the estimate too uncertain -> stop where it is and land."""
+
+import numpy as np
+import pytest
+
+from vitlctl.config import build, compose, validate
+from vitlctl.messages import Desired, Estimate, FixOutcome
+from vitlctl.nodes.perception import OraclePerception
+from vitlctl.pipeline import Collector, run_flight
+
+LOSS_AT_S = 30.0  # mid-way out on the first leg of the outback
+
+
+@pytest.fixture
+def vision_lost_at(monkeypatch):
+    """From ``LOSS_AT_S`` on, every frame gives no fix (as an estimator that stopped seeing the ship)."""
+    measure = OraclePerception.measure
+
+    def blind(self, state, t, instance):
+        return None if t >= LOSS_AT_S else measure(self, state, t, instance)
+
+    monkeypatch.setattr(OraclePerception, "measure", blind)
+
+
+def fly(tmp_path, *overrides):
+    cfg = compose(["+mission=outback", "perception=oracle", "run.record=false", *overrides])
+    col = Collector(("truth", "estimate", "events", "desired"))
+    res = run_flight(cfg, tmp_path, extra_taps=(col,))
+    return res.metrics, col
+
+
+def test_vision_lost_mid_leg_stops_and_lands_where_it_is(tmp_path, vision_lost_at):
+    m, col = fly(tmp_path)
+    assert m["stop_reason"] == "failsafe_landed"
+    fs = m["failsafe"]
+    assert fs["fired"] and fs["reason"] == "vision_timeout"
+    # the last fix (captured just before the loss) arrives 0.55 s later; 2 s without one trips it
+    assert LOSS_AT_S + 2.0 < fs["t_s"] < LOSS_AT_S + 0.55 + 2.0 + 0.05
+    kinds = [e.kind for e in col.rows["events"]]
+    assert "failsafe_vision_timeout" in kinds and "failsafe_landing" in kinds
+    truth = col.columns("truth")
+    at_fire = truth["x"][np.searchsorted(truth["t"], fs["t_s"])]
+    # landed on the gear within a bounded time, near where vision was lost, not 7.5 m out and back
+    assert truth["on_ground"][-1] and m["duration_s"] < fs["t_s"] + 15.0
+    assert np.linalg.norm(truth["x"][-1][:2] - at_fire[:2]) < 0.5
+    est = col.columns("estimate")
+    # about 12 s of dead reckoning (stop, hover, descent, rest): it drifts, but by well under a metre
+    assert np.linalg.norm(est["x"][-1] - truth["x"][-1]) < 1.0
+    phases = [d.phase for d in col.rows["desired"]]
+    assert "stop" in phases and "leg2" not in phases
+
+
+def test_without_the_failsafe_the_vehicle_flies_on_blind(tmp_path, vision_lost_at):
+    m, col = fly(tmp_path, "failsafe.vision_timeout_s=0", "failsafe.max_position_sigma_m=0")
+    assert m["failsafe"] == {"fired": False}
+    # the mission goes on on dead reckoning: out to the end of the leg and back, until the safety pilot (3 m off the
+    # path) takes over, or to its end metres off
+    assert m["stop_reason"] in ("mission_complete", "tracking_lost") and m["duration_s"] > LOSS_AT_S + 15.0
+    truth, est = col.columns("truth"), col.columns("estimate")
+    k = np.searchsorted(est["t"], truth["t"][-1])
+    assert np.linalg.norm(est["x"][min(k, len(est["t"]) - 1)] - truth["x"][-1]) > 1.0  # blind: metres off
+
+
+def test_an_estimate_too_uncertain_trips_it(tmp_path):
+    """A bound below what the filter reaches (position sigma about 1-2 cm): it fires once flying, and lands."""
+    m, _ = fly(tmp_path, "failsafe.max_position_sigma_m=0.005", "mission.leg_length_m=2")
+    assert m["stop_reason"] == "failsafe_landed" and m["failsafe"]["reason"] == "position_sigma"
+
+
+def _node(**kw):
+    cfg = validate(compose([*(f"failsafe.{k}={v}" for k, v in kw.items())]))
+    return build(cfg.failsafe, period_s=0.005)
+
+
+class _Bus:
+    def __init__(self):
+        self.sent = []
+
+    def publish(self, topic, msg, delay_s=0.0):
+        self.sent.append((topic, msg))
+
+
+def _desired(t, phase):
+    z = np.zeros(3)
+    return Desired(t, z, z, z, z, z, np.array([1.0, 0.0, 0.0]), phase)
+
+
+def _estimate(t, sigma):
+    z = np.zeros(3)
+    return Estimate(t, z, z, np.eye(3), z, z, np.array([0.0] * 3 + [sigma**2] * 3 + [0.0] * 9))
+
+
+def test_the_node_fires_once_only_while_flying_and_only_with_vision_in_the_loop():
+    node, bus = _node(vision_timeout_s=2.0), _Bus()
+    node.on_message("desired", _desired(0.0, "idle"), 0.0)
+    node.tick(100.0, bus)
+    assert bus.sent == []  # no fix ever (estimator=truth or mocap): the vision timer never starts
+    node.on_message("dkf", FixOutcome(0.0, 0.55, "init", "", np.nan, 0), 0.55)
+    node.on_message("dkf", FixOutcome(0.2, 0.75, "rejected", "gate", 40.0, 1), 0.75)
+    node.tick(10.0, bus)
+    assert bus.sent == []  # on the deck (idle) it does nothing
+    node.on_message("desired", _desired(10.0, "takeoff"), 10.0)
+    node.on_message("dkf", FixOutcome(9.4, 9.95, "applied", "", 3.0, 0), 9.95)
+    node.tick(11.9, bus)
+    assert bus.sent == []  # 1.95 s since the last accepted fix (gated ones do not count)
+    node.tick(12.0, bus)
+    assert [t for t, _ in bus.sent] == ["failsafe", "events"] and bus.sent[0][1].kind == "failsafe_vision_timeout"
+    node.tick(13.0, bus)
+    assert len(bus.sent) == 2  # once
+    assert node.summary()["reason"] == "vision_timeout" and node.summary()["t_s"] == 12.0
+
+    node, bus = _node(vision_timeout_s=0, max_position_sigma_m=0.5), _Bus()
+    node.on_message("desired", _desired(0.0, "land"), 0.0)
+    node.on_message("estimate", _estimate(0.0, 0.8), 0.0)
+    node.tick(1.0, bus)
+    assert bus.sent == []  # already landing: nothing to do
+    node.on_message("desired", _desired(1.0, "leg1"), 1.0)
+    node.tick(1.0, bus)
+    assert bus.sent[0][1].kind == "failsafe_position_sigma"
