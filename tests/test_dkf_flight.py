@@ -1,28 +1,30 @@
 """The DKF flying on delayed oracle fixes at the paper's worst case: over many seeds, and consistency that can fail.
 
 The Monte-Carlo flights are a shortened outback (3 m legs, 1 s hovers: 38 s of flight) so that three
-covariance scalings over 8 seeds each fit the suite; ``vitlctl bench accuracy`` flies the full mission.
+covariance scalings over 6 seeds each fit the suite; ``vitlctl bench accuracy`` flies the full mission.
 """
 
 import numpy as np
 import pytest
 
-from vitlctl.accuracy import run_seeds, summarise
+from vitlctl.accuracy import run_flights, summarise
 from vitlctl.config import compose
 from vitlctl.evaluation import PAPER_MAE, consistency_of
 from vitlctl.pipeline import run_flight
 
 SHORT = ["+mission=outback", "mission.leg_length_m=3.0", "mission.hover_s=1.0", "perception=oracle"]
-SEEDS = list(range(8))
+SEEDS = list(range(6))
 
 
 @pytest.fixture(scope="module")
 def monte_carlo():
-    """8 seeds each with the fixes' covariance as reported (honest), halved and doubled."""
+    """6 seeds each with the fixes' covariance as reported (honest), halved and doubled (one pool of 18 flights)."""
+    scales = (1.0, 0.5, 2.0)
+    done = run_flights([([*SHORT, f"perception.reported_cov_scale={sc}"], s) for sc in scales for s in SEEDS], 2)
     out = {}
-    for scale in (1.0, 0.5, 2.0):
-        rows, series = run_seeds([*SHORT, f"perception.reported_cov_scale={scale}"], SEEDS, jobs=2)
-        out[scale] = summarise(rows, series)
+    for i, scale in enumerate(scales):
+        part = done[i * len(SEEDS):(i + 1) * len(SEEDS)]
+        out[scale] = summarise([r for r, _ in part], [ser for _, ser in part])
     return out
 
 
@@ -55,7 +57,10 @@ def test_every_seed_completes_and_beats_the_paper(monte_carlo):
 def test_monte_carlo_nees_passes_for_the_honest_covariance_and_fails_when_it_is_off_by_two(monte_carlo):
     honest, over, under = (monte_carlo[k]["monte_carlo_nees"] for k in (1.0, 0.5, 2.0))
     assert honest["runs"] == len(SEEDS) and honest["dof"] == 9 and honest["times"] > 500
-    assert honest["consistent"], honest
+    # the oracle's fixes are drawn anew for every seed (independent runs): it passes both tests
+    assert honest["consistent"] and honest["band_ok"] and honest["mean_ok"], honest
+    for off in (over, under):
+        assert not off["band_ok"] and not off["mean_ok"], off  # both tests fail it
     # fixes claiming half their true covariance: the filter is over-confident, its NEES far above the band
     assert not over["consistent"] and over["anees_median"] > honest["band_per_time"][1], over
     # ... twice their covariance: under-confident, below it

@@ -196,6 +196,11 @@ def test_live_gui_watches_a_realtime_flight_and_lands_it(browser, artefacts):
     run = artefacts / "realtime-flight"
     proc = subprocess.Popen(
         [sys.executable, "-m", "vitlctl.cli", "fly", "perception=oracle", "+mission=hover", "mission.hover_s=120",
+         # Chromium, the GUI and six processes on two cores: fixes reach the filter 0.6-1.2 s after capture, past
+         # the default history (stale), and the failsafe would land the vehicle before the operator does.  This test
+         # is about the operator's Land, so: slack in each inference slot, a longer history, no vision timeout.
+         "perception.inference_s=0.2", "estimator.tau_max_s=1.5", "failsafe.vision_timeout_s=0",
+         "viewer.update_rate_hz=5", "viewer.plot_rate_hz=1",  # lighter on the two cores the browser shares
          "runtime=realtime", "runtime.show_status=false", f"runtime.base_port={free_base_port()}", "gui=true",
          "viewer.keep_open=false", f"viewer.port={gui_port}", f"hydra.run.dir={run}"],
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,

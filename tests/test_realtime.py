@@ -213,8 +213,10 @@ def test_realtime_flight_feeds_taps_and_obeys_the_operators_land(tmp_path, monke
     from vitlctl.pipeline import FlightControl, run_flight_realtime
 
     monkeypatch.setenv("VITLCTL_TEST_MARK", "realtime")
+    # inference 0.2 s: at the paper's 0.36 s the wall-clock chain (render, link, busy instance, a loaded flight
+    # computer) hands the filter fixes 0.64-0.72 s old, past tau_max_s: stale, and the failsafe lands
     cfg = compose(["perception=oracle", "+mission=hover", "mission.hover_s=120", "runtime=realtime",
-                   "runtime.show_status=false", f"runtime.base_port={free_base_port()}"])
+                   "runtime.show_status=false", "perception.inference_s=0.2", f"runtime.base_port={free_base_port()}"])
     typed = validate(cfg)
     control = FlightControl()
     buffer = MessageBuffer(100000)
@@ -246,7 +248,7 @@ def test_realtime_flight_abort_stops_it_as_aborted(tmp_path, monkeypatch):
 
     monkeypatch.setenv("VITLCTL_TEST_MARK", "realtime")
     cfg = compose(["perception=oracle", "+mission=hover", "mission.hover_s=120", "runtime=realtime",
-                   "runtime.show_status=false", f"runtime.base_port={free_base_port()}"])
+                   "runtime.show_status=false", "perception.inference_s=0.2", f"runtime.base_port={free_base_port()}"])
     control = FlightControl()
 
     def operator(topic, msg, t_arrival):
@@ -346,3 +348,25 @@ def test_the_tap_feed_hands_every_message_to_each_tap_and_survives_a_failing_one
         ctx.destroy(linger=0)
     assert got == [("events", 0.01 * k) for k in range(50)]
     assert feed.delivered == 50 and feed.tap_errors == 50
+
+
+def test_realtime_vision_loss_is_a_failsafe_landing_not_a_flight_on_blind(tmp_path, monkeypatch):
+    """One estimator instance, no restarts, killed at 6 s: the flight computer's failsafe (the same node as in
+    simulated time) sees no accepted fix for 2 s, stops and lands; the run ends failsafe_landed."""
+    from vitlctl.pipeline import run_flight_realtime
+    from vitlctl.records import read_topics
+
+    monkeypatch.setenv("VITLCTL_TEST_MARK", "realtime")
+    cfg = compose(["perception=oracle", "+mission=hover", "mission.hover_s=12", "runtime=realtime",
+                   "runtime.show_status=false", "scheduling.instances=1", "scheduling.rate_hz=2.5",
+                   "perception.inference_s=0.2", "runtime.max_restarts=0", f"runtime.base_port={free_base_port()}"])
+    result = run_flight_realtime(validate(cfg), tmp_path, kill_instance_at=(0, 8.0))
+    m = result.metrics
+    assert m["stop_reason"] == "failsafe_landed", m["stop_reason"]
+    assert m["failsafe"]["fired"] and m["failsafe"]["reason"] == "vision_timeout"
+    # 2 s after the last fix accepted, which came at most one fix period (0.4 s at 2.5 Hz) before the kill
+    assert 8.0 - 0.4 + 2.0 < m["failsafe"]["t_s"] < 8.0 + 2.0 + 1.0
+    assert m["duration_s"] < 25.0  # landed mid-hover: the planned flight ends at 31 s
+    truth = read_topics(tmp_path / "flight.mcap", ["truth", "events"])
+    assert truth["truth"]["on_ground"][-1]
+    assert "failsafe_vision_timeout" in set(truth["events"]["kind"])

@@ -97,26 +97,33 @@ def summarise(rows: list[dict], series: list[tuple | None]) -> dict:
     return out
 
 
-def run_seeds(overrides: list[str], seeds: list[int], jobs: int = 2, progress=None) -> tuple[list[dict], list]:
-    """Fly every seed, ``jobs`` at a time (joblib processes); ``progress(done, total, row)`` after each."""
+def run_flights(jobs: list[tuple[list[str], int]], n_jobs: int = 2, progress=None) -> list[tuple[dict, tuple | None]]:
+    """Fly every ``(overrides, seed)`` job, ``n_jobs`` at a time (joblib processes), in order.
+
+    ``progress(done, total, row)`` after each.
+    """
     from joblib import Parallel, delayed
 
-    threads = 1 if jobs > 1 else 0
-    if jobs > 1:
+    threads = 1 if n_jobs > 1 else 0
+    if n_jobs > 1:
         # one thread per worker: two workers each spinning 2 torch/OpenMP threads on 2 cores run 3x slower
         os.environ["OMP_NUM_THREADS"] = "1"
         os.environ["NUMBA_NUM_THREADS"] = "1"
-    rows: list[dict] = []
-    series: list = []
-    todo = [delayed(fly_seed)(overrides, s, threads) for s in seeds]
-    results = Parallel(n_jobs=jobs, return_as="generator")(todo) if jobs > 1 else (f(*a, **k) for f, a, k in todo)
+    todo = [delayed(fly_seed)(overrides, seed, threads) for overrides, seed in jobs]
+    results = Parallel(n_jobs=n_jobs, return_as="generator")(todo) if n_jobs > 1 else (f(*a, **k) for f, a, k in todo)
+    out = []
     for row, ser in results:
-        rows.append(row)
-        series.append(ser)
+        out.append((row, ser))
         if progress:
-            progress(len(rows), len(seeds), row)
-    order = np.argsort([r["seed"] for r in rows])
-    return [rows[i] for i in order], [series[i] for i in order]
+            progress(len(out), len(jobs), row)
+    return out
+
+
+def run_seeds(overrides: list[str], seeds: list[int], jobs: int = 2, progress=None) -> tuple[list[dict], list]:
+    """Fly one configuration over ``seeds``; returns the rows and the NEES series, in seed order."""
+    done = run_flights([(overrides, s) for s in seeds], jobs, progress)
+    order = np.argsort([row["seed"] for row, _ in done])
+    return [done[i][0] for i in order], [done[i][1] for i in order]
 
 
 def print_summary(summary: dict, console, title: str) -> None:
@@ -138,9 +145,10 @@ def print_summary(summary: dict, console, title: str) -> None:
     mc = summary.get("monte_carlo_nees")
     if mc:
         console.print(
-            f"Monte-Carlo NEES over {mc['runs']} completed flights ({mc['dof']} dof, {mc['times']} times): "
-            f"{100 * mc['inside_fraction']:.1f} % of times inside the 95 % band [{mc['band_per_time'][0]:.2f}, "
-            f"{mc['band_per_time'][1]:.2f}] (consistent needs >= {100 * mc['inside_fraction_needed']:.1f} %) -> "
-            f"{'consistent' if mc['consistent'] else 'NOT consistent'}; time-averaged ANEES {mc['anees_mean']:.2f}, "
-            f"bounds [{mc['anees_bounds'][0]:.2f}, {mc['anees_bounds'][1]:.2f}] over {mc['effective_samples']:.0f} "
-            f"effective times -> {'inside' if mc['mean_consistent'] else 'outside'}", highlight=False)
+            f"Monte-Carlo NEES over {mc['runs']} completed flights ({mc['dof']} dof, {mc['times']} times): time-averaged "
+            f"ANEES {mc['anees_mean']:.2f}, 95 % interval [{mc['anees_interval'][0]:.2f}, {mc['anees_interval'][1]:.2f}] "
+            f"(batch means) -> {'inside' if mc['mean_ok'] else 'outside'}; per time, "
+            f"{100 * mc['inside_fraction']:.1f} % inside the band [{mc['band_per_time'][0]:.2f}, "
+            f"{mc['band_per_time'][1]:.2f}] of independent runs (needs {100 * mc['inside_fraction_needed']:.1f} %); "
+            f"runs' NEES correlated at {mc['cross_run_correlation']:.2f} -> verdict by the {mc['test']}: "
+            f"{'CONSISTENT' if mc['consistent'] else 'NOT consistent'}", highlight=False)

@@ -208,8 +208,10 @@ def bench_accuracy_cmd(
         task = prog.add_task("bench accuracy", total=len(seed_list))
 
         def progress(done, total, row):
-            prog.update(task, completed=done, description=(
-                f"seed {row['seed']}: {row['stop_reason']}, est {row['est_pos_m'] or float('nan'):.3f} m"))
+            line = f"seed {row['seed']}: {row['stop_reason']}, est {row['est_pos_m'] or float('nan'):.3f} m"
+            prog.update(task, completed=done, description=line)
+            if not console.is_terminal:  # a log: one line per flight instead of a live bar
+                console.print(f"[{done}/{total}] {line}", highlight=False)
 
         rows, series = run_seeds(overrides, seed_list, jobs=jobs, progress=progress)
     summary = summarise(rows, series)
@@ -219,7 +221,12 @@ def bench_accuracy_cmd(
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({"overrides": overrides, "seeds": seed_list, "summary": summary, "rows": rows},
                               indent=2))
-    console.print(f"wrote {out}", highlight=False)
+    import numpy as np
+
+    series_path = out.with_suffix(".nees.npz")  # each flight's NEES series, for a re-analysis
+    np.savez_compressed(series_path, **{f"{k}_{r['seed']}": v for r, s in zip(rows, series) if s is not None
+                                        for k, v in zip(("t", "nees"), s)})
+    console.print(f"wrote {out} and {series_path}", highlight=False)
 
 
 def _parse_instances(spec: str) -> list[int]:

@@ -176,19 +176,50 @@ def consistency(truth: dict, estimate: dict, cov: dict, dt: float) -> dict:
     return consistency_of(nees)
 
 
+INDEPENDENT_RUNS_CORRELATION = 0.1
+"""Mean pairwise correlation of the runs' NEES series below which the runs count as independent."""
+
+
+def batch_mean_interval(x: np.ndarray, batches: int = 20, level: float = 0.95) -> tuple[float, float, float]:
+    """``(mean, lo, hi)``: the mean of a correlated series and its confidence interval by batch means.
+
+    The series is cut into ``batches`` consecutive batches; their means are
+    nearly independent when a batch is much longer than the correlation time,
+    so the interval is Student's t on them.  Whatever makes the series wander
+    (its autocorrelation, and for an average over runs any correlation between
+    the runs) widens it, as it should.
+    """
+    from scipy.stats import t as student_t
+
+    x = np.asarray(x, dtype=float)
+    b = max(2, min(batches, len(x) // 2))
+    means = np.array([c.mean() for c in np.array_split(x, b)])
+    half = float(student_t.ppf(0.5 + 0.5 * level, b - 1) * means.std(ddof=1) / np.sqrt(b))
+    m = float(x.mean())
+    return m, m - half, m + half
+
+
 def monte_carlo_nees(runs: list[tuple[np.ndarray, np.ndarray]], dof: int = 9, level: float = 0.95,
                      dt: float = 0.005) -> dict:
-    """Bar-Shalom's Monte-Carlo consistency test over N runs of the same scenario (different seeds).
+    """Monte-Carlo consistency of a filter over N runs of the same scenario (different seeds).
 
-    At each time that every run covers, the average NEES across the N runs
-    (ANEES) of a consistent filter is distributed as chi2(N dof) / N, so about
-    ``level`` of the times lie inside that two-sided band (``inside_fraction``).
-    The verdict ``consistent`` is Bar-Shalom's: that share is not below ``level``
-    by more than its sampling spread, ``inside_fraction >= level - 1.645 *
-    sqrt(level (1 - level) / K)`` with K the effective number of independent
-    times in the (autocorrelated) ANEES series.  ``mean_consistent`` is the
-    stricter test of the time average of the ANEES against the bounds of a mean
-    of K such draws: it also flags a few per cent of bias in the covariance.
+    * Bar-Shalom's per-time test: at each time every run covers, the average
+      NEES across the runs (ANEES) of a consistent filter is chi2(N dof) / N when
+      the runs are independent; ``inside_fraction`` is the share of times inside
+      that two-sided ``level`` band, ``band_ok`` whether it is at least ``level``
+      less its sampling spread (``1.645 sqrt(level (1 - level) / K)``, K the
+      effective number of independent times of the ANEES series).
+    * The time average of the ANEES against ``dof``, with its ``level``
+      confidence interval by batch means (``batch_mean_interval``), which counts
+      the series' autocorrelation and any correlation between the runs
+      (``mean_ok``): it also flags a bias of a few per cent.
+    * The verdict ``consistent`` is the per-time band test where the runs are
+      independent, as it assumes, and the batch-means test where they are not:
+      runs that share more than their noise (the same path past the same
+      network errors) have NEES series that correlate with each other
+      (``cross_run_correlation``, the mean over pairs; above
+      ``INDEPENDENT_RUNS_CORRELATION`` they count as correlated), and the
+      per-time band of independent runs is then too narrow for them.
     """
     if len(runs) < 2:
         raise ValueError("a Monte-Carlo NEES test needs at least 2 runs")
@@ -196,8 +227,8 @@ def monte_carlo_nees(runs: list[tuple[np.ndarray, np.ndarray]], dof: int = 9, le
     common = keys[0]
     for k in keys[1:]:
         common = np.intersect1d(common, k)
-    if common.size < 2:
-        raise ValueError("the runs share no common covariance times")
+    if common.size < 4:
+        raise ValueError("the runs share too few covariance times")
     stack = np.stack([np.asarray(v)[np.searchsorted(k, common)] for k, (_, v) in zip(keys, runs)])
     n = stack.shape[0]
     anees = stack.mean(axis=0)
@@ -205,12 +236,18 @@ def monte_carlo_nees(runs: list[tuple[np.ndarray, np.ndarray]], dof: int = 9, le
     inside = float(np.mean((anees >= band[0]) & (anees <= band[1])))
     k_eff = effective_samples(anees)
     need = float(level - 1.645 * np.sqrt(level * (1.0 - level) / k_eff))
-    lo, hi = _chi2_mean_bounds(n * dof * k_eff, n * k_eff, level)
-    mean = float(anees.mean())
+    mean, lo, hi = batch_mean_interval(anees, level=level)
+    corr = np.corrcoef(stack)
+    cross = float((corr.sum() - n) / (n * (n - 1)))
+    independent = cross < INDEPENDENT_RUNS_CORRELATION
+    band_ok = inside >= need
+    mean_ok = lo <= dof <= hi
     return {
         "runs": int(n), "dof": dof, "times": int(common.size), "t_s": [float(common[0] * dt), float(common[-1] * dt)],
-        "band_per_time": band, "inside_fraction": inside, "inside_fraction_needed": need,
-        "consistent": bool(inside >= need), "effective_samples": k_eff,
-        "anees_mean": mean, "anees_bounds": [lo, hi], "mean_consistent": bool(lo <= mean <= hi),
+        "consistent": bool(band_ok if independent else mean_ok),
+        "test": "per-time band (independent runs)" if independent else "batch-means interval (correlated runs)",
+        "anees_mean": mean, "anees_interval": [lo, hi], "mean_ok": bool(mean_ok),
+        "band_per_time": band, "inside_fraction": inside, "inside_fraction_needed": need, "band_ok": bool(band_ok),
+        "effective_samples": k_eff, "cross_run_correlation": cross,
         "anees_median": float(np.median(anees)), "anees_p90": float(np.percentile(anees, 90)),
     }

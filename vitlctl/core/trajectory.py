@@ -183,6 +183,17 @@ class Trajectory:
                    self._poly_peak(2))
 
 
+def _hover_and_land(traj: Trajectory, keep: list, here, t1: float, hover_s: float, ground_z_m: float,
+                    land_push_m: float, climb_speed_mps: float, accel_limit_mps2: float) -> Trajectory:
+    """``keep`` then a hover at ``here`` from ``t1`` and a landing straight down."""
+    if hover_s > 0:
+        keep.append(Segment("hover", t1, float(hover_s), here, here))
+        t1 += hover_s
+    down = (here[0], here[1], ground_z_m - land_push_m)
+    keep.append(Segment("land", t1, move_duration(here[2] - down[2], climb_speed_mps, accel_limit_mps2), here, down))
+    return Trajectory(tuple(keep), traj.yaw_rad)
+
+
 def land_after(traj: Trajectory, t: float, climb_speed_mps: float, accel_limit_mps2: float, ground_z_m: float,
                hover_s: float = 1.0, land_push_m: float = 0.0) -> Trajectory:
     """The trajectory up to the end of the segment active at ``t``, then a hover and a landing there.
@@ -201,12 +212,7 @@ def land_after(traj: Trajectory, t: float, climb_speed_mps: float, accel_limit_m
         keep[-1] = Segment(seg.phase, seg.t0, max(0.0, t - seg.t0), seg.start, seg.end)
     here = keep[-1].end
     t1 = keep[-1].t1
-    if hover_s > 0:
-        keep.append(Segment("hover", t1, float(hover_s), here, here))
-        t1 += hover_s
-    down = (here[0], here[1], ground_z_m - land_push_m)
-    keep.append(Segment("land", t1, move_duration(here[2] - down[2], climb_speed_mps, accel_limit_mps2), here, down))
-    return Trajectory(tuple(keep), traj.yaw_rad)
+    return _hover_and_land(traj, keep, here, t1, hover_s, ground_z_m, land_push_m, climb_speed_mps, accel_limit_mps2)
 
 
 def stop_and_land(traj: Trajectory, t: float, climb_speed_mps: float, accel_limit_mps2: float, ground_z_m: float,
@@ -250,12 +256,7 @@ def stop_and_land(traj: Trajectory, t: float, climb_speed_mps: float, accel_limi
         here = tuple(map(float, p1))
         keep.append(Segment(phase, t, float(T), tuple(map(float, p0)), here, tuple(map(tuple, coef))))
         t1 = t + float(T)
-    if hover_s > 0:
-        keep.append(Segment("hover", t1, float(hover_s), here, here))
-        t1 += hover_s
-    down = (here[0], here[1], ground_z_m - land_push_m)
-    keep.append(Segment("land", t1, move_duration(here[2] - down[2], climb_speed_mps, accel_limit_mps2), here, down))
-    return Trajectory(tuple(keep), traj.yaw_rad)
+    return _hover_and_land(traj, keep, here, t1, hover_s, ground_z_m, land_push_m, climb_speed_mps, accel_limit_mps2)
 
 
 def move_duration(distance_m: float, peak_speed_mps: float, peak_accel_mps2: float) -> float:

@@ -21,11 +21,15 @@ from vitlctl.vehicle import Quadrotor
 class DkfEstimator(Node):
     """Fuses 200 Hz IMU with delayed, out-of-order camera pose fixes (``estimator=dkf``).
 
-    The filter starts from its first fix (pose from the fix, at rest, with the
-    fix's covariance and the configured priors): no estimate is published
-    before that, so the controller stays disarmed.  Every later fix goes
-    through ``DelayedKalmanFilter.fuse`` and its outcome is published on
-    ``/dkf``; the full covariance goes out on ``/estimate_cov`` at ``cov_rate_hz``.
+    The filter starts from its first fix that passes the checks every fix gets
+    (finite, a rotation, a positive-definite covariance: a failing one is a
+    counted rejection) - pose from the fix, at rest, with the fix's covariance
+    and the configured priors; no estimate is published before that, so the
+    controller stays disarmed.  Every later fix goes through
+    ``DelayedKalmanFilter.fuse`` and its outcome is published on ``/dkf``; a
+    reset after a gate lock-out is also an event on ``/events``.  The full
+    covariance goes out on ``/estimate_cov`` at ``cov_rate_hz``, on a fixed time
+    grid so that flights of different seeds line up.
     """
 
     name = "estimator"

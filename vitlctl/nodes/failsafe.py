@@ -46,8 +46,7 @@ class FailsafeNode(Node):
         if topic == "dkf":
             out: FixOutcome = msg
             if out.status in ACCEPTED:
-                self.last_fix_t = max(out.t_handled, self.last_fix_t) if self.last_fix_t == self.last_fix_t \
-                    else out.t_handled
+                self.last_fix_t = out.t_handled if math.isnan(self.last_fix_t) else max(self.last_fix_t, out.t_handled)
         elif topic == "estimate":
             est: Estimate = msg
             cd = est.cov_diag
@@ -59,7 +58,7 @@ class FailsafeNode(Node):
     def check(self, t: float) -> tuple[str, str] | None:
         """The reason to land now, if any: ``(reason, detail)``."""
         cfg = self.cfg
-        if cfg.vision_timeout_s > 0 and self.last_fix_t == self.last_fix_t and t - self.last_fix_t > cfg.vision_timeout_s:
+        if cfg.vision_timeout_s > 0 and not math.isnan(self.last_fix_t) and t - self.last_fix_t > cfg.vision_timeout_s:
             return "vision_timeout", (f"no fix accepted for {t - self.last_fix_t:.2f} s (last at {self.last_fix_t:.2f} s, "
                                       f"limit {cfg.vision_timeout_s:g} s)")
         if cfg.max_position_sigma_m > 0 and self.sigma_m > cfg.max_position_sigma_m:

@@ -35,9 +35,12 @@ class TnnmoPerceptionConfig:
     max_rms_px: float = fld(2.5, "a component whose PnP reprojection RMS (median) exceeds this is rejected: inside "
                                  "the training envelope the components reproject within ~1 px, beyond it the "
                                  "network's keypoints stop fitting the ship (3-7 px)", unit="px", gt=0)
-    cov_scale: float = fld(60.0, "scale of the PnP covariance the fixes report: the keypoint errors are correlated, "
-                                 "so the independent-pixel covariance is ~60x too small (median NEES 337 -> ~6 on "
-                                 "held-out tuning frames, seed EVAL_SEED + 10)", gt=0)
+    cov_scale: float = fld(7.0, "scale of the fused PnP covariance the fixes report, calibrated for the filter on "
+                                "calibration flights (seeds 100-109 of the outback, never reported: vitlctl bench "
+                                "accuracy --first-seed 100 --seeds 10 perception.cov_scale=S): the time-averaged Monte-Carlo "
+                                "NEES (9 dof) is 9.75 at 6 and 7.64 at 9, so 7 puts it at 9.  A single frame's covariance is honest near 0.9 (eval "
+                                "perception --calibration); the errors of frames along a path are correlated (the same "
+                                "view, the same network error), which a filter fusing them one by one cannot know", gt=0)
     check_envelope: bool = fld(True, "no fix when the fused pose puts the vehicle outside the pose envelope the network "
                                      "was trained on (stored with the checkpoint)")
     threads: int = fld(0, "torch intra-op threads for inference (0: leave torch's setting)", ge=0)
