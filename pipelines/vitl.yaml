@@ -6,7 +6,7 @@
 name: vitl
 roles:
   plant: the vehicle and its sensors (the physical quadrotor and motion capture in the lab)
-  onboard: the flight computer (estimator, failsafe, controller, mission)
+  onboard: the flight computer (estimator, failsafe, controller, mission, safety)
 topics:
   truth: State
   imu: ImuSample
@@ -28,3 +28,4 @@ nodes:
   - {name: estimator, role: onboard, built_from: estimator}
   - {name: failsafe, role: onboard, built_from: failsafe}
   - {name: controller, role: onboard, built_from: controller}
+  - {name: safety, role: onboard, built_from: run}

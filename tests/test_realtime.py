@@ -370,3 +370,17 @@ def test_realtime_vision_loss_is_a_failsafe_landing_not_a_flight_on_blind(tmp_pa
     truth = read_topics(tmp_path / "flight.mcap", ["truth", "events"])
     assert truth["truth"]["on_ground"][-1]
     assert "failsafe_vision_timeout" in set(truth["events"]["kind"])
+
+
+def test_realtime_safety_stops_a_vehicle_blown_away_as_simulated_time_does(tmp_path):
+    """The safety node runs on the flight computer in real time too: the same blown-away vehicle as in
+    ``test_flight`` stops as ``tracking_lost``, with the node's detail in metrics.json."""
+    from vitlctl.pipeline import run_flight
+
+    cfg = compose(["perception=oracle", "+mission=hover", "mission.hover_s=30", "estimator=truth",
+                   "hardware.plant.disturbance_force_n=[0.0,0.0,500.0]", "runtime=realtime",
+                   "runtime.show_status=false", f"runtime.base_port={free_base_port()}"])
+    m = run_flight(cfg, tmp_path).metrics
+    assert m["stop_reason"] == "tracking_lost" and m["duration_s"] < 5.0
+    assert m["safety"]["reason"] == "tracking_lost" and "from the desired position" in m["safety"]["detail"]
+    assert m["estimation"] is None  # stopped on the deck: nothing was flown to evaluate

@@ -27,12 +27,14 @@ from vitlctl.evaluation import align, consistency_of, evaluate, nees_series
 from vitlctl.frames import Pose
 from vitlctl.nodes.base import Node
 from vitlctl.nodes.mission import MissionNode, plan
+from vitlctl.nodes.safety import SafetyNode
 from vitlctl.records import McapRecorder
 from vitlctl.scene.camera import Camera
 from vitlctl.seeding import component_rng
 from vitlctl.vehicle import Quadrotor
 
 PIPELINES_DIR = Path(__file__).resolve().parents[1] / "pipelines"
+SAFETY_PERIOD_S = 0.1  # the safety checks' rate: 10 Hz
 
 
 @dataclass(frozen=True)
@@ -164,6 +166,7 @@ def build_flight(cfg: VitlConfig) -> Flight:
     built["estimator"] = build(cfg.estimator, vehicle=vehicle, ship=ship, period_s=dt, camera=camera)
     built["failsafe"] = build(cfg.failsafe, period_s=dt)
     built["controller"] = build(cfg.controller, vehicle=vehicle)
+    built["safety"] = SafetyNode(cfg.run.abort_tracking_error_m, period_s=SAFETY_PERIOD_S)
     graph = load_graph("vitl")
     return Flight(cfg, vehicle, trajectory, runtime, check_graph(graph, built), mission, graph)
 
@@ -208,42 +211,17 @@ class FlightControl:
         self.abort_requested = True
 
 
-def stop_when(flight: Flight, control: FlightControl | None = None, abort_tracking_error_m: float = 0.0):
-    """Stop predicates, first one to fire names the reason."""
-    plant = flight.nodes[0]
-
-    def aborted(t: float) -> str | None:
-        return "aborted" if control is not None and control.abort_requested else None
-
-    def mission_complete(t: float) -> str | None:
-        if not flight.mission.complete(t):
-            return None
-        return "failsafe_landed" if flight.mission.failsafe is not None else "mission_complete"
-
-    every = max(1, int(round(0.1 / flight.runtime.dt_s)))
-    count = [0]
-    abort_m = float(abort_tracking_error_m)
-
-    def unsafe(t: float) -> str | None:
-        """The plant's state, checked at 10 Hz (plenty to stop a run that blew up or left its path)."""
-        count[0] += 1
-        s = getattr(plant, "s", None)
-        if count[0] % every or s is None:
-            return None
-        if not (np.abs(s[:18]).max() < 1e3):  # also catches NaN
-            return "diverged"
-        # the lab's safety pilot: a vehicle this far off its path is taken over, not flown on
-        if abort_m > 0.0 and np.linalg.norm(s[:3] - flight.mission.trajectory.sample([t]).pos[0]) > abort_m:
-            return "tracking_lost"
-        return None
-
-    checks = (mission_complete, unsafe, aborted)
+def stop_when(flight: Flight, control: FlightControl | None = None):
+    """Stop predicates, first one to fire names the reason (the safety node's checks are one of them)."""
+    safety = next(n for n in flight.nodes if isinstance(n, SafetyNode))
 
     def stop(t: float) -> str | None:
-        for c in checks:
-            r = c(t)
-            if r:
-                return r
+        if flight.mission.complete(t):
+            return "failsafe_landed" if flight.mission.failsafe is not None else "mission_complete"
+        if safety.stop_reason is not None:
+            return safety.stop_reason
+        if control is not None and control.abort_requested:
+            return "aborted"
         return None
 
     return stop
@@ -255,6 +233,31 @@ class FlightResult:
     out_dir: Path
     topic_counts: dict[str, int] = field(default_factory=dict)
     nees: tuple[np.ndarray, np.ndarray] | None = None  # (t, 9-dof NEES) at each covariance sample, for Monte-Carlo checks
+
+
+def evaluate_topics(topics: dict[str, dict], dt_s: float, estimator_summary: dict):
+    """The run's figures from its logged topics (both runtimes): ``(metrics, evaluated_s, nees_series)``.
+
+    ``topics`` maps truth, estimate, desired, command (and estimate_cov where
+    the estimator reports one) to their columns.  A run stopped before take-off
+    (aborted, or a safety stop on the deck) has nothing to evaluate: its
+    estimation and control figures are ``None``.
+    """
+    try:
+        hist = align(topics["truth"], topics["estimate"], topics["desired"], topics["command"], dt_s)
+        metrics = evaluate(hist)
+        evaluated_s = float(hist.t[-1] - hist.t[0])
+    except (ValueError, KeyError):
+        return {"estimation": None, "control": None}, 0.0, None
+    series = None
+    if topics.get("estimate_cov") and evaluated_s > 0:
+        t_nees, nees = nees_series(topics["truth"], topics["estimate"], topics["estimate_cov"], dt_s)
+        armed = (t_nees >= hist.t[0] - 1e-9) & (t_nees <= hist.t[-1] + 1e-9)  # the evaluated (armed) window
+        series = (t_nees[armed], nees[armed])
+        metrics["consistency"] = consistency_of(series[1])
+        est = estimator_summary
+        metrics["consistency"].update({k: est[k] for k in ("rejected", "fixes_applied", "mode", "resets") if k in est})
+    return metrics, evaluated_s, series
 
 
 def run_flight(cfg: DictConfig, out_dir: Path, record: bool | None = None, extra_taps: tuple = (),
@@ -279,34 +282,20 @@ def run_flight(cfg: DictConfig, out_dir: Path, record: bool | None = None, extra
         taps.append(recorder)
     wall0 = time.perf_counter()
     try:
-        stop = stop_when(flight, control, typed.run.abort_tracking_error_m)
+        stop = stop_when(flight, control)
         outcome = flight.runtime.run(flight.nodes, stop, taps)
     finally:
         counts = recorder.close() if recorder is not None else {}
     wall = time.perf_counter() - wall0
-    cols = {k: collector.columns(k) for k in ("truth", "estimate", "desired", "command")}
-    try:
-        hist = align(cols["truth"], cols["estimate"], cols["desired"], cols["command"], flight.runtime.dt_s)
-        metrics = evaluate(hist)
-        evaluated_s = float(hist.t[-1] - hist.t[0])
-    except (ValueError, KeyError):  # stopped before take-off (aborted early): there is nothing to evaluate
-        metrics = {"estimation": None, "control": None}
-        evaluated_s = 0.0
+    cols = {k: collector.columns(k) for k in ("truth", "estimate", "desired", "command", "estimate_cov")}
     summaries = {n.name: n.summary() for n in flight.nodes if hasattr(n, "summary")}
-    est = summaries.get("estimator", {})
-    series = None
-    if collector.rows["estimate_cov"] and evaluated_s > 0:
-        t_nees, nees = nees_series(collector.columns("truth"), collector.columns("estimate"),
-                                   collector.columns("estimate_cov"), flight.runtime.dt_s)
-        armed = (t_nees >= hist.t[0] - 1e-9) & (t_nees <= hist.t[-1] + 1e-9)  # the evaluated (armed) window
-        series = (t_nees[armed], nees[armed])
-        metrics["consistency"] = consistency_of(series[1])
-        metrics["consistency"].update({k: est[k] for k in ("rejected", "fixes_applied", "mode", "resets") if k in est})
+    metrics, evaluated_s, series = evaluate_topics(cols, flight.runtime.dt_s, summaries.get("estimator", {}))
     perception = summaries.get("perception")
     if perception:
         metrics["timing"] = perception
-    if "failsafe" in summaries:
-        metrics["failsafe"] = summaries["failsafe"]
+    for name in ("failsafe", "safety"):
+        if name in summaries:
+            metrics[name] = summaries[name]
     metrics.update(
         {
             "duration_s": outcome.t_end,
@@ -349,18 +338,11 @@ def run_flight_realtime(typed: VitlConfig, out_dir: Path, kill_instance_at: tupl
         from vitlctl.records.mcap_log import RecordingError
 
         raise RecordingError(f"{out_dir / 'flight.mcap'}: the real-time flight logged no {', '.join(missing)}")
-    dt = typed.runtime.dt_s
-    hist = align(topics["truth"], topics["estimate"], topics["desired"], topics["command"], dt)
-    metrics = evaluate(hist)
-    if "estimate_cov" in topics:
-        t_nees, nees = nees_series(topics["truth"], topics["estimate"], topics["estimate_cov"], dt)
-        metrics["consistency"] = consistency_of(nees[(t_nees >= hist.t[0] - 1e-9) & (t_nees <= hist.t[-1] + 1e-9)])
     fc = info["status"].get("fc", {})
-    est = fc.get("estimator", {})
-    if "failsafe" in fc:
-        metrics["failsafe"] = fc["failsafe"]
-    if "consistency" in metrics:
-        metrics["consistency"].update({k: est[k] for k in ("rejected", "fixes_applied", "mode") if k in est})
+    metrics, evaluated_s, _ = evaluate_topics(topics, typed.runtime.dt_s, fc.get("estimator", {}))
+    for name in ("failsafe", "safety"):
+        if name in fc:
+            metrics[name] = fc[name]
     timing = {"deadline_misses_200hz": fc.get("deadline_misses_200hz", 0)}
     if "fix" in topics:
         fx = topics["fix"]
@@ -385,7 +367,7 @@ def run_flight_realtime(typed: VitlConfig, out_dir: Path, kill_instance_at: tupl
         "wall_s": wall,
         "real_time_factor": float(topics["truth"]["t"][-1]) / wall,
         "stop_reason": info["stop_reason"],
-        "evaluated_s": float(hist.t[-1] - hist.t[0]),
+        "evaluated_s": evaluated_s,
         "restarts": info["restarts"],
         "events": [list(e) for e in info["events"]],
     })

@@ -24,3 +24,21 @@ class Node:
 
     def tick(self, t: float, bus: Bus) -> None:
         """Periodic work at time ``t``."""
+
+
+def ticks_per_period(nodes: list[Node], dt_s: float) -> list[tuple[Node, int]]:
+    """``(node, k)``: each node ticks on every k-th runtime tick (its period; none: every tick).
+
+    Both runtimes schedule their nodes with it.  A period that is not a whole
+    number of ticks is a ``ConfigError`` naming the node.
+    """
+    out = []
+    for n in nodes:
+        period = n.period_s or dt_s
+        k = round(period / dt_s)
+        if k < 1 or abs(k * dt_s - period) > 1e-9:
+            from vitlctl.config import ConfigError
+
+            raise ConfigError(f"{n.name}: period {period} s is not a whole number of runtime ticks of {dt_s} s")
+        out.append((n, k))
+    return out

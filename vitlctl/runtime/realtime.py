@@ -455,8 +455,10 @@ def run_fc(spec: ProcessSpec) -> None:
     from vitlctl.config import build
     from vitlctl.core.trajectory import Trajectory  # noqa: F401 - typing only
     from vitlctl.messages import Event
+    from vitlctl.nodes.base import ticks_per_period
     from vitlctl.nodes.mission import MissionNode, plan
-    from vitlctl.pipeline import ship_pose
+    from vitlctl.nodes.safety import SafetyNode
+    from vitlctl.pipeline import SAFETY_PERIOD_S, ship_pose
     from vitlctl.scene.camera import Camera
     from vitlctl.transport import Subscriber
     from vitlctl.vehicle import Quadrotor
@@ -471,8 +473,10 @@ def run_fc(spec: ProcessSpec) -> None:
     estimator = build(cfg.estimator, vehicle=vehicle, ship=ship_pose(cfg), period_s=rt.dt_s, camera=camera)
     controller = build(cfg.controller, vehicle=vehicle)
     failsafe = build(cfg.failsafe, period_s=rt.dt_s)
-    nodes = [mission, estimator, failsafe, controller]  # the graph's onboard order
-    wanted = sorted(set(estimator.subscribes) | {"imu"})
+    safety = SafetyNode(cfg.run.abort_tracking_error_m, period_s=SAFETY_PERIOD_S)
+    nodes = [mission, estimator, failsafe, controller, safety]  # the graph's onboard order
+    schedule = ticks_per_period(nodes, rt.dt_s)
+    wanted = sorted((set(estimator.subscribes) | set(safety.subscribes) | {"imu"}) - {"desired"})
     plant_sub = Subscriber(ctx, [spec.endpoints["plant"]], wanted, keys)
     inst_eps = [ep for name, ep in spec.endpoints.items() if name.startswith("instance-")]
     fix_sub = Subscriber(ctx, inst_eps, ["fix"], keys)
@@ -495,8 +499,9 @@ def run_fc(spec: ProcessSpec) -> None:
             else:
                 bus.now = msg.t
                 bus.deliver_local("imu", msg)
-                for n in nodes:
-                    n.tick(msg.t, bus)
+                for n, every in schedule:  # the IMU sample is the tick: k = its index on the 200 Hz grid
+                    if round(msg.t / rt.dt_s) % every == 0:
+                        n.tick(msg.t, bus)
                 samples += 1
                 if clock.now() - msg.t > 2 * rt.dt_s:  # the command left more than a period after it was due
                     misses += 1
@@ -518,6 +523,7 @@ def run_fc(spec: ProcessSpec) -> None:
             if hasattr(estimator, "summary"):
                 vals["estimator"] = estimator.summary()
             vals["failsafe"] = failsafe.summary()
+            vals["safety"] = safety.summary()
             _status(pub, clock, "fc", vals)
             stop = False
             for _topic, cm in control.drain():
@@ -679,6 +685,7 @@ class Supervisor:
         import zmq
 
         from vitlctl.messages import Event
+        from vitlctl.nodes.safety import FLIGHT_ENDS
         from vitlctl.transport import Publisher, Subscriber
 
         mk = lambda role, inst=-1: ProcessSpec(role, self.cfg, self.eps, -1.0, inst, str(self.run_dir))  # noqa: E731
@@ -722,11 +729,11 @@ class Supervisor:
                 for topic, msg in status.drain():
                     if topic.startswith("status.") and msg.t >= 0:
                         self.status[msg.role] = msg.values
-                    elif topic == "events" and msg.kind in ("mission_complete", "failsafe_landed"):
+                    elif topic == "events" and msg.kind in FLIGHT_ENDS:
                         reason = msg.kind
                 if control is not None and control.abort_requested:
                     reason = "aborted"
-                if (reason in ("mission_complete", "failsafe_landed", "aborted") or interrupted[0]
+                if (reason in (*FLIGHT_ENDS, "aborted") or interrupted[0]
                         or now > self.rt.max_duration_s):
                     if interrupted[0]:
                         reason = "interrupted"
@@ -762,6 +769,9 @@ class Supervisor:
                 live.stop()
                 self.console.print()
             self._shutdown(ctl, clock)
+            for topic, msg in status.drain():  # each process's last status, sent as it stopped
+                if topic.startswith("status.") and msg.t >= 0:
+                    self.status[msg.role] = msg.values
             if feed is not None:
                 feed.stop()
             ctx.destroy(linger=0)
@@ -991,9 +1001,11 @@ def soak(typed_cfg, duration_s: float, window_s: float, run_dir: Path, progress=
             interrupted = True
 
     def trend(values):
+        """Slope per hour over the windows that measured the value (a window with no fix has no delay)."""
         t = np.array([w["t_end_s"] for w in windows]) / 3600.0
         v = np.asarray(values, dtype=float)
-        return float(np.polyfit(t, v, 1)[0]) if len(windows) >= 3 else float("nan")
+        ok = np.isfinite(v)
+        return float(np.polyfit(t[ok], v[ok], 1)[0]) if ok.sum() >= 3 else float("nan")
 
     rss_total = [sum(v for v in w["rss_mb"].values() if v == v) for w in windows]
     return {

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from vitlctl.config.schema import SimRuntimeConfig
-from vitlctl.nodes.base import Node
+from vitlctl.nodes.base import Node, ticks_per_period
 
 Tap = Callable[[str, Any, float], None]
 
@@ -73,15 +73,7 @@ class SimRuntime:
     def run(self, nodes: list[Node], stop: Callable[[float], str | None], taps: list[Tap]) -> RunOutcome:
         dt = self.dt_s
         bus = SimBus(nodes, taps)
-        every = []
-        for n in nodes:
-            period = n.period_s or dt
-            k = round(period / dt)
-            if k < 1 or abs(k * dt - period) > 1e-9:
-                from vitlctl.config import ConfigError
-
-                raise ConfigError(f"{n.name}: period {period} s is not a whole number of runtime ticks of {dt} s")
-            every.append((n, k))
+        every = ticks_per_period(nodes, dt)
         max_ticks = int(self.cfg.max_duration_s / dt)
         k = 0
         reason = "max_duration"
