@@ -11,6 +11,7 @@ defaults:
   - perception: tnnmo
   - scheduling: grid
   - renderer: mesh
+  - camera: default
   - failsafe: default
   - _self_
 

@@ -609,7 +609,7 @@ def test_the_first_fix_gets_the_checks_every_fix_gets():
 
     cfg = validate(compose(["+mission=hover"]))
     node = build(cfg.estimator, vehicle=Quadrotor(cfg.vehicle), ship=ship_pose(cfg), period_s=0.005,
-                 camera=Camera.from_config(cfg.renderer.camera))
+                 camera=Camera.from_config(cfg.camera))
     rng = np.random.default_rng(5)
     good = make_fix(rng, 0.0)
     nan_cov = FIX_COV.copy()

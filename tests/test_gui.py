@@ -191,7 +191,7 @@ def short_flight(tmp_path_factory):
     """A short hover flown with the GUI's telemetry as a live tap, and its log."""
     out = tmp_path_factory.mktemp("gui_flight")
     cfg = compose(["perception=oracle", "+mission=hover", "mission.hover_s=1", "mission.idle_s=1"])
-    camera = Camera.from_config(validate(cfg).renderer.camera)
+    camera = Camera.from_config(validate(cfg).camera)
     live = Telemetry(camera.T_BC)
     result = run_flight(cfg, out, extra_taps=(live.ingest,))
     return cfg, result, live, Telemetry.from_topics(read_topics(out / "flight.mcap"), camera.T_BC)

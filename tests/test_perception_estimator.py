@@ -127,7 +127,7 @@ def test_tnnmo_perception_node_publishes_late_fixes_of_the_rendered_frames():
     from vitlctl.perception.node import TnnmoPerception
 
     cfg = TnnmoPerceptionConfig()
-    camera = Camera.from_config(cfg.renderer.camera)
+    camera = Camera.default()
     node = TnnmoPerception(cfg, scheduling=GridSchedulingConfig(rate_hz=5.0, instances=2), camera=camera,
                            rng=np.random.default_rng(0), period_s=0.005)
     bus = _Bus()

@@ -9,11 +9,10 @@ from vitlctl.perception.fusion import ComponentFix, fuse
 from vitlctl.perception.pnp import camera_matrix, pose_covariance, pose_jacobian, project, solve_component
 from vitlctl.scene.camera import Camera
 from vitlctl.scene.ship import COMPONENTS, build_ship
-from vitlctl.render.config import MeshRendererConfig
 
 K = camera_matrix(420.0, 420.0, 319.5, 239.5)
 KP = build_ship().keypoints  # (6, 32, 3) in S
-CAM = Camera.from_config(MeshRendererConfig().camera)
+CAM = Camera.default()
 REF = np.array([8.0, 0.0, 2.5])
 SUPER = COMPONENTS.index("superstructure")
 

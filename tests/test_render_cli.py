@@ -62,7 +62,7 @@ def test_frame_mission_strip(app, tmp_path):
 
 
 @pytest.mark.parametrize("args,needle", [
-    (["render", "frame", "camera.fx_px=-1"], "renderer.camera.fx_px: must be > 0, got -1.0"),
+    (["render", "frame", "camera.fx_px=-1"], "camera.fx_px: must be > 0, got -1.0"),
     (["render", "frame", "--renderer", "nope"], "renderer: no option 'nope'; options: gaussian, mesh"),
     (["render", "frame", "--mission", "nope"], "mission"),
     (["render", "frame", "--renderer", "gaussian", "ply_path=/nonexistent/x.ply"], "/nonexistent/x.ply: no such file"),

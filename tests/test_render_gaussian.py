@@ -15,7 +15,7 @@ from vitlctl.render.gaussian_ref import render_reference
 from vitlctl.render.mesh import MeshRenderer
 from vitlctl.render.ply import GaussianModel, PlyFormatError, read_ply, write_ply
 from vitlctl.scene import randomize
-from vitlctl.scene.camera import body_pose
+from vitlctl.scene.camera import Camera, body_pose
 from vitlctl.scene.config import AppearanceConfig, CameraConfig
 
 SMALL = CameraConfig(width_px=160, height_px=120, fx_px=105.0, fy_px=105.0, cx_px=79.5, cy_px=59.5)
@@ -133,7 +133,7 @@ def test_ascii_ply_reads_like_binary(tmp_path):
 
 def test_renderer_reports_a_missing_ply_in_one_line(tmp_path):
     with pytest.raises(PlyFormatError, match=r"nope\.ply: no such file$"):
-        GaussianRenderer(GaussianRendererConfig(ply_path=str(tmp_path / "nope.ply"), camera=SMALL))
+        GaussianRenderer(GaussianRendererConfig(ply_path=str(tmp_path / "nope.ply")), camera=Camera.from_config(SMALL))
 
 
 # --------------------------------------------------------------------------- rasteriser
@@ -158,7 +158,7 @@ def test_one_gaussian_splats_to_its_analytic_footprint():
     q = np.array([0.9, 0.2, -0.3, 0.25])
     q /= np.linalg.norm(q)
     m = GaussianModel.from_rgb(mean[None], s[None], q[None], [0.8], [[1.0, 1.0, 1.0]])
-    r = GaussianRenderer(GaussianRendererConfig(camera=cam, background="black", backend="cpu"), model=m)
+    r = GaussianRenderer(GaussianRendererConfig(background="black", backend="cpu"), model=m, camera=Camera.from_config(cam))
     img, T = r.render_linear(Pose.identity(), NOMINAL)  # camera frame = model frame
     alpha = img[..., 0]
     assert np.allclose(img[..., 0], img[..., 2]) and np.allclose(alpha, 1.0 - T, atol=1e-6)
@@ -188,7 +188,7 @@ def test_fast_cpu_path_matches_the_reference():
     sh = m.sh.copy()
     sh[:, 1:] = rng.normal(0, 0.3, sh[:, 1:].shape)
     m = replace(m, sh=sh, opacities=rng.uniform(0.05, 1.0, len(m)).astype(np.float32))
-    r = GaussianRenderer(GaussianRendererConfig(camera=SMALL, background="black", backend="cpu"), model=m)
+    r = GaussianRenderer(GaussianRendererConfig(background="black", backend="cpu"), model=m, camera=Camera.from_config(SMALL))
     worst = 0.0
     for T_SB in (body_pose([-3.75, 0, 1.0], 0.0), body_pose([0.0, 0.5, 1.0], 0.1),
                  body_pose([30.0, 12.0, 8.0], -2.7, 0.0, 0.2), body_pose([-20.0, -10.0, 4.0], 0.45)):
@@ -218,12 +218,12 @@ def test_placing_the_ply_by_a_similarity_changes_nothing(tmp_path):
     moved = GM(means.astype(np.float32), (0.5 * m.scales).astype(np.float32), rotmat_to_quat(Rq).astype(np.float32),
                m.opacities, m.sh)
     path = write_ply(tmp_path / "moved.ply", moved)
-    cfg = GaussianRendererConfig(camera=SMALL, ply_path=str(path), ply_scale=2.0, ply_position_in_ship_m=shift.tolist(),
+    cfg = GaussianRendererConfig(ply_path=str(path), ply_scale=2.0, ply_position_in_ship_m=shift.tolist(),
                                  ply_rpy_deg=[0.0, 0.0, 30.0], backend="cpu")
     pose = body_pose([-12.0, 2.0, 3.0], -0.1, 0.0, 0.1)
-    a = GaussianRenderer(cfg).render_body(pose)
+    a = GaussianRenderer(cfg, camera=Camera.from_config(SMALL)).render_body(pose)
     b = GaussianRenderer(replace(cfg, ply_path="", ply_scale=1.0, ply_position_in_ship_m=[0.0, 0.0, 0.0],
-                                 ply_rpy_deg=[0.0, 0.0, 0.0]), model=m).render_body(pose)
+                                 ply_rpy_deg=[0.0, 0.0, 0.0]), model=m, camera=Camera.from_config(SMALL)).render_body(pose)
     assert np.abs(a.image.astype(int) - b.image.astype(int)).max() <= 1
 
 
@@ -239,8 +239,8 @@ def test_exported_ship_renders_close_to_the_mesh():
     Measured with 100k Gaussians: 21.3, 22.9 and 25.4 dB at x = 0, -3.75, -7.5 m (the near deck is
     blurrier as splats); mean absolute difference 9, 7 and 4 grey levels; ship-mask IoU 0.97, 0.95, 0.95.
     """
-    mesh = MeshRenderer(MeshRendererConfig(camera=HALF, supersample=2))
-    gs = GaussianRenderer(GaussianRendererConfig(camera=HALF, backend="cpu"), model=ship_gaussians(100_000, NOMINAL))
+    mesh = MeshRenderer(MeshRendererConfig(supersample=2), camera=Camera.from_config(HALF))
+    gs = GaussianRenderer(GaussianRendererConfig(backend="cpu"), model=ship_gaussians(100_000, NOMINAL), camera=Camera.from_config(HALF))
     for x, floor_db in ((0.0, 20.0), (-3.75, 21.0), (-7.5, 23.0)):
         a, b = mesh.render_body(body_pose([x, 0, 1.0], 0.0)), gs.render_body(body_pose([x, 0, 1.0], 0.0))
         mask = cv2.erode(a.ship_mask.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
@@ -257,14 +257,14 @@ def test_gsplat_backend_is_refused_without_cuda():
     if ok:
         pytest.skip("CUDA and gsplat present")
     with pytest.raises(ConfigError) as info:
-        GaussianRenderer(GaussianRendererConfig(camera=SMALL, backend="gsplat"), model=ship_gaussians(500, NOMINAL))
+        GaussianRenderer(GaussianRendererConfig(backend="gsplat"), model=ship_gaussians(500, NOMINAL), camera=Camera.from_config(SMALL))
     assert str(info.value).startswith("renderer.backend: gsplat cannot run here") and why in str(info.value)
-    r = GaussianRenderer(GaussianRendererConfig(camera=SMALL, backend="auto"), model=ship_gaussians(500, NOMINAL))
+    r = GaussianRenderer(GaussianRendererConfig(backend="auto"), model=ship_gaussians(500, NOMINAL), camera=Camera.from_config(SMALL))
     assert r.backend.name == "cpu"
 
 
 def test_gaussian_randomisation_is_reproducible():
-    r = GaussianRenderer(GaussianRendererConfig(camera=SMALL, backend="cpu"), model=ship_gaussians(5000, NOMINAL))
+    r = GaussianRenderer(GaussianRendererConfig(backend="cpu"), model=ship_gaussians(5000, NOMINAL), camera=Camera.from_config(SMALL))
     T_SB = body_pose([-2.0, 0.0, 1.0], 0.0)
     a, b = r.render_body(T_SB, np.random.default_rng(5)), r.render_body(T_SB, np.random.default_rng(5))
     c = r.render_body(T_SB, np.random.default_rng(6))

@@ -7,7 +7,7 @@ from vitlctl.config import ConfigError, build
 from vitlctl.render.config import MeshRendererConfig, load_renderer, load_renderer_config
 from vitlctl.render.mesh import MeshRenderer
 from vitlctl.scene import randomize
-from vitlctl.scene.camera import body_pose
+from vitlctl.scene.camera import Camera, body_pose
 from vitlctl.scene.config import AppearanceConfig, CameraConfig
 
 
@@ -63,9 +63,8 @@ def test_sky_above_and_sea_below_the_horizon():
     The sky brightens toward the horizon and the water reflects more of it at grazing angles (Fresnel), so
     the brightest row is the horizon, row cy = 239.5.
     """
-    cfg = MeshRendererConfig(camera=CameraConfig(pitch_down_deg=0.0),
-                             appearance=AppearanceConfig(cloud_amount=0.0, haze_distance_m=1e12))
-    r = MeshRenderer(cfg)
+    cfg = MeshRendererConfig(appearance=AppearanceConfig(cloud_amount=0.0, haze_distance_m=1e12))
+    r = MeshRenderer(cfg, camera=Camera.from_config(CameraConfig(pitch_down_deg=0.0)))
     f = r.render_body(body_pose([-12.0, 0.0, 20.0], np.pi))
     assert (f.part_id[:240] == -1).all()  # nothing of the ship above the horizon
     sky = f.image[:240].reshape(-1, 3).astype(float)
@@ -93,12 +92,12 @@ def test_near_plane_clipping_keeps_the_deck_closed(mesh):
 
 
 def test_renderer_builds_from_its_config():
-    cfg = load_renderer_config("mesh", ["camera.fx_px=500"])
-    r = build(cfg)
+    cfg, camera = load_renderer_config("mesh", ["camera.fx_px=500"])
+    r = build(cfg, camera=Camera.from_config(camera))
     assert isinstance(r, MeshRenderer) and r.camera.fx == 500.0
-    assert isinstance(load_renderer("mesh"), MeshRenderer)
-    with pytest.raises(ConfigError, match=r"renderer\.camera\.fx_px: must be > 0, got -1.0"):
-        load_renderer_config("mesh", ["renderer.camera.fx_px=-1"])
+    assert isinstance(load_renderer("mesh"), MeshRenderer) and load_renderer("mesh", ["camera.fx_px=500"]).camera.fx == 500.0
+    with pytest.raises(ConfigError, match=r"^camera\.fx_px: must be > 0, got -1.0$"):
+        load_renderer_config("mesh", ["camera.fx_px=-1"])
     with pytest.raises(ConfigError, match=r"renderer\.supersample: must be <= 4"):
         load_renderer_config("mesh", ["supersample=8"])
 

@@ -158,9 +158,9 @@ def build_flight(cfg: VitlConfig) -> Flight:
     mission = MissionNode(cfg.mission, trajectory, dt, vehicle.gear_height)
     built: dict[str, Node] = dict(hardware.nodes())
     built["mission"] = mission
-    camera = Camera.from_config(cfg.renderer.camera)
+    camera = Camera.from_config(cfg.camera)
     built["perception"] = build(
-        cfg.perception, scheduling=cfg.scheduling, vehicle=vehicle, camera=camera,
+        cfg.perception, scheduling=cfg.scheduling, vehicle=vehicle, camera=camera, renderer=cfg.renderer,
         rng=component_rng(cfg.seed, "perception"), period_s=dt,
     )
     built["estimator"] = build(cfg.estimator, vehicle=vehicle, ship=ship, period_s=dt, camera=camera)

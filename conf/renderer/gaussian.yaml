@@ -13,12 +13,3 @@ procedural_gaussians: 200000
 backend: auto
 background: sea_sky
 max_sh_degree: 3
-camera:
-  width_px: 640
-  height_px: 480
-  fx_px: 420.0
-  fy_px: 420.0
-  cx_px: 319.5
-  cy_px: 239.5
-  position_in_body_m: [0.10, 0.0, -0.05]
-  pitch_down_deg: 8.0

@@ -20,6 +20,7 @@ from vitlctl.gui.config import ViewerConfig
 from vitlctl.perception.config import TnnmoPerceptionConfig
 from vitlctl.render.config import GaussianRendererConfig, MeshRendererConfig
 from vitlctl.runtime.realtime import RealtimeRuntimeConfig
+from vitlctl.scene.config import CameraConfig
 
 # --------------------------------------------------------------------------- vehicle
 
@@ -262,7 +263,8 @@ class VitlConfig:
     hardware: Any = MISSING
     perception: Any = MISSING
     scheduling: Any = MISSING
-    renderer: Any = MISSING  # also holds the camera (intrinsics and T_BC) that every component uses
+    renderer: Any = MISSING
+    camera: CameraConfig = MISSING  # intrinsics and T_BC: the renderer, the perception, the filter and the GUI use it
     failsafe: FailsafeConfig = MISSING
     mission: MissionConfig = field(default_factory=MissionConfig)
     ship: ShipConfig = field(default_factory=ShipConfig)
@@ -283,6 +285,7 @@ GROUP_SCHEMAS: dict[str, dict[str, type]] = {
     "scheduling": {"grid": GridSchedulingConfig},
     "renderer": {"mesh": MeshRendererConfig, "gaussian": GaussianRendererConfig},
     "failsafe": {"default": FailsafeConfig},
+    "camera": {"default": CameraConfig},
 }
 
 

@@ -89,7 +89,7 @@ class GuiApp:
         self.buffer = MessageBuffer(v.buffer_messages)
         self.runner = FlightRunner(self.buffer, Path(runs_dir or v.runs_dir))
         renderer_cfg = typed.renderer
-        camera = replay.camera if replay is not None else Camera.from_config(renderer_cfg.camera)
+        camera = replay.camera if replay is not None else Camera.from_config(typed.camera)
         self.camera = camera
         splats, pose = _splats(renderer_cfg, v.max_splats) if replay is None else (None, None)
         appearance = getattr(renderer_cfg, "appearance", None)
@@ -104,7 +104,7 @@ class GuiApp:
             sun_azimuth_deg=appearance.sun_azimuth_deg if appearance else 140.0,
             sun_elevation_deg=appearance.sun_elevation_deg if appearance else 50.0,
         )
-        self.feed = FrameFeed(renderer_cfg, v.camera_width_px) if v.camera_rate_hz > 0 else None
+        self.feed = FrameFeed(renderer_cfg, camera, v.camera_width_px) if v.camera_rate_hz > 0 else None
         self.telemetry = replay.telemetry if replay is not None else Telemetry(camera.T_BC, v.history_rate_hz)
         self.max_rotor = float(typed.vehicle.rotor_speed_max_rad_s)
         self.errors = 0

@@ -18,10 +18,8 @@ from vitlctl.scene.config import AppearanceConfig, CameraConfig
 
 
 def mesh_renderer_config(renderer_cfg) -> MeshRendererConfig:
-    """A mesh renderer with the flight's camera and nominal look (any renderer option; no supersampling)."""
-    return MeshRendererConfig(
-        camera=renderer_cfg.camera, appearance=getattr(renderer_cfg, "appearance", None) or AppearanceConfig()
-    )
+    """A mesh renderer with the flight's nominal look (any renderer option; no supersampling)."""
+    return MeshRendererConfig(appearance=getattr(renderer_cfg, "appearance", None) or AppearanceConfig())
 
 
 def downscale(image: np.ndarray, width_px: int) -> np.ndarray:
@@ -35,10 +33,10 @@ def downscale(image: np.ndarray, width_px: int) -> np.ndarray:
 class FrameFeed:
     """Renders the camera view of a body pose on demand (one renderer, used from the GUI thread only)."""
 
-    def __init__(self, renderer_cfg, width_px: int):
+    def __init__(self, renderer_cfg, camera, width_px: int):
         from vitlctl.render.mesh import MeshRenderer
 
-        self.renderer = MeshRenderer(mesh_renderer_config(renderer_cfg))
+        self.renderer = MeshRenderer(mesh_renderer_config(renderer_cfg), camera=camera)
         self.width_px = int(width_px)
         self.rendered = 0
 
@@ -52,6 +50,6 @@ class FrameFeed:
 
 
 def camera_config(d: dict | None) -> CameraConfig:
-    """A ``CameraConfig`` from a run's recorded ``renderer.camera`` mapping (unknown keys ignored)."""
+    """A ``CameraConfig`` from a run's recorded ``camera`` mapping (unknown keys ignored)."""
     fields = CameraConfig.__dataclass_fields__
     return CameraConfig(**{k: v for k, v in (d or {}).items() if k in fields})

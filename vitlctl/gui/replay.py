@@ -32,7 +32,8 @@ def load_replay(run_dir: str | Path, history_rate_hz: float = 50.0) -> Replay:
     run = load_run(run_dir)
     if "truth" not in run.topics or len(run.topics["truth"]["t"]) == 0:
         raise ValueError(f"{run.run_dir}: the log has no truth topic to replay")
-    camera = Camera.from_config(camera_config(run.config.get("renderer", {}).get("camera")))
+    recorded = run.config.get("camera") or run.config.get("renderer", {}).get("camera")  # runs before the camera group
+    camera = Camera.from_config(camera_config(recorded))
     tel = Telemetry.from_topics(run.topics, camera.T_BC, history_rate_hz)
     return Replay(run, tel, Timeline.of(*tel.time_arrays), camera)
 

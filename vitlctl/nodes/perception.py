@@ -88,7 +88,8 @@ class OraclePerception(GridPerception):
     """The true camera pose at capture plus estimator-like noise, delivered late (timing: ``GridPerception``)."""
 
     def __init__(self, cfg: OraclePerceptionConfig, *, scheduling: GridSchedulingConfig, vehicle: Quadrotor,
-                 camera: Camera, rng: np.random.Generator, period_s: float):
+                 camera: Camera, rng: np.random.Generator, period_s: float, renderer=None):
+        # ``renderer`` (the flight's renderer option) is not used: the oracle renders nothing
         super().__init__(cfg, scheduling=scheduling, camera=camera, rng=rng, period_s=period_s)
 
     def measure(self, state: State, t: float, instance: int) -> PoseMeasurement:

@@ -5,7 +5,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from vitlctl.config.fields import fld
-from vitlctl.render.config import MeshRendererConfig
 
 
 @dataclass
@@ -14,8 +13,9 @@ class TnnmoPerceptionConfig:
 
     Timing as ``perception=oracle``: defaults are the paper's worst case (0.55 s
     from capture to fix at 5 Hz from 2 instances with ``scheduling=grid``).
-    The render's camera is the flight's ``renderer.camera`` (the YAML
-    interpolates it), the same T_BC the filter maps fixes with.
+    Frames come from the flight's ``renderer`` option (mesh or Gaussian
+    splats) with the flight's ``camera``, the same K the PnP uses and the same
+    T_BC the filter maps fixes with.
     """
 
     _target_: str = "vitlctl.perception.node.TnnmoPerception"
@@ -46,4 +46,3 @@ class TnnmoPerceptionConfig:
     threads: int = fld(0, "torch intra-op threads for inference (0: leave torch's setting)", ge=0)
     ship_reference_m: list[float] = fld([8.0, 0.0, 2.5], "ship point that range is measured to, in S", unit="m",
                                         length=3)
-    renderer: MeshRendererConfig = fld(MeshRendererConfig(), "the renderer standing in for the ground station")

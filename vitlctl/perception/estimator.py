@@ -105,10 +105,9 @@ class TnnmoEstimator:
         self.model, self.checkpoint_info = load_model(path)
         self.checkpoint = path
         if K is None or T_BC is None:
-            from vitlctl.render.config import MeshRendererConfig
             from vitlctl.scene.camera import Camera
 
-            default_camera = Camera.from_config(MeshRendererConfig().camera)
+            default_camera = Camera.default()
             K = default_camera.K if K is None else K
             T_BC = default_camera.T_BC if T_BC is None else T_BC
         self.K = np.asarray(K, dtype=float)

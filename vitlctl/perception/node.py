@@ -1,8 +1,8 @@
 """``perception=tnnmo``: the flight's pose fixes from rendered frames through the trained TNN-MO.
 
 ``TnnmoPerception`` is a ``GridPerception`` (timing, grid scheduling and drops as
-the oracle's).  For every frame taken it renders the camera view from the true
-pose at capture, ``T_SC = T_SB * T_BC`` (standing in for the ground station:
+the oracle's).  For every frame taken it renders, with the flight's renderer
+option and camera, the view from the true pose at capture, ``T_SC = T_SB * T_BC`` (standing in for the ground station:
 the frame the mocap pose would give), runs ``TnnmoEstimator`` on it and
 publishes the fix after the link and inference delays.  A frame with no fix is
 counted (``summary()["no_fix"]`` by reason) and announced on ``events``.
@@ -43,19 +43,14 @@ def estimator_from_config(cfg: TnnmoPerceptionConfig, camera: Camera):
 class TnnmoPerception(GridPerception):
     """Rendered frames -> TNN-MO -> EPnP per component -> fused fix, delivered late."""
 
-    def __init__(self, cfg: TnnmoPerceptionConfig, *, scheduling, vehicle=None, camera: Camera | None = None,
-                 rng: np.random.Generator, period_s: float):
-        from vitlctl.render.mesh import MeshRenderer
+    def __init__(self, cfg: TnnmoPerceptionConfig, *, scheduling, vehicle=None, camera: Camera,
+                 renderer=None, rng: np.random.Generator, period_s: float):
+        from vitlctl.config import build
+        from vitlctl.render.config import MeshRendererConfig
 
-        render_camera = Camera.from_config(cfg.renderer.camera)
-        camera = camera or render_camera
-        if not (np.allclose(camera.K, render_camera.K) and np.allclose(camera.T_BC.R, render_camera.T_BC.R)
-                and np.allclose(camera.T_BC.p, render_camera.T_BC.p)
-                and (camera.width, camera.height) == (render_camera.width, render_camera.height)):
-            raise ConfigError("perception.renderer.camera: differs from the flight's renderer.camera "
-                              "(the fixes must use the camera the frames are rendered with)")
         super().__init__(cfg, scheduling=scheduling, camera=camera, rng=rng, period_s=period_s)
-        self.renderer = MeshRenderer(cfg.renderer)
+        # the flight's renderer option (mesh or Gaussian splats), with the flight's camera
+        self.renderer = build(renderer if renderer is not None else MeshRendererConfig(), camera=camera)
         self.estimator = estimator_from_config(cfg, camera)
         self.T_BC = camera.T_BC
         # Appearance draws get their own stream so that the timing draws stay those of the oracle.

@@ -6,8 +6,8 @@ Registered by ``vitlctl/cli.py``::
     app.add_typer(render_app, name="render")
     bench_app.command("render")(bench_render_command)
 
-Extra arguments of ``frame`` are renderer overrides (``camera.pitch_down_deg=12``
-or ``renderer.camera.pitch_down_deg=12``).  Bad input stops with one line and
+Extra arguments of ``frame`` are renderer and camera overrides (``supersample=2``
+or ``renderer.supersample=2``; ``camera.pitch_down_deg=12``).  Bad input stops with one line and
 exit code 2.
 """
 

@@ -1,10 +1,11 @@
 """Config schemas of the ``renderer`` group (``conf/renderer/{mesh,gaussian}.yaml``).
 
-Each option is a complete image source: camera (intrinsics and T_BC),
-nominal appearance and its randomisation, plus the backend's own settings.
-Build one with ``vitlctl.config.build(node)`` from a composed config, with
-``load_renderer("mesh", overrides)`` standalone, or directly, e.g.
-``MeshRenderer(MeshRendererConfig())``.
+Each option is an image source: nominal appearance and its randomisation,
+plus the backend's own settings.  The camera it renders with is the flight's
+``camera`` group (intrinsics and T_BC), shared with the perception, the filter
+and the GUI.  Build one with ``vitlctl.config.build(node, camera=...)`` from a
+composed config, with ``load_renderer("mesh", overrides)`` standalone, or
+directly, e.g. ``MeshRenderer(MeshRendererConfig(), camera=camera)``.
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from vitlctl.config.fields import fld
-from vitlctl.scene.config import AppearanceConfig, CameraConfig, RandomizeConfig
+from vitlctl.scene.config import AppearanceConfig, RandomizeConfig
 
 
 @dataclass
@@ -20,7 +21,6 @@ class MeshRendererConfig:
     """Fast CPU z-buffer rasteriser of the procedural ship, with keypoint ground truth."""
 
     _target_: str = "vitlctl.render.mesh.MeshRenderer"
-    camera: CameraConfig = fld(CameraConfig(), "camera intrinsics and body-from-camera extrinsic")
     appearance: AppearanceConfig = fld(AppearanceConfig(), "nominal sea, sky and sun")
     randomize: RandomizeConfig = fld(RandomizeConfig(), "domain randomisation ranges")
     supersample: int = fld(1, "anti-aliasing: render at this many times the resolution, then area-average", ge=1, le=4)
@@ -41,7 +41,6 @@ class GaussianRendererConfig:
     backend: str = fld("auto", "auto: gsplat where CUDA and gsplat are present, else cpu",
                        choices=("auto", "cpu", "gsplat"))
     background: str = fld("sea_sky", "what shows through transparent pixels", choices=("sea_sky", "black", "white"))
-    camera: CameraConfig = fld(CameraConfig(), "camera intrinsics and body-from-camera extrinsic")
     appearance: AppearanceConfig = fld(AppearanceConfig(), "nominal sea, sky and sun (background and export shading)")
     randomize: RandomizeConfig = fld(RandomizeConfig(), "domain randomisation ranges")
 
@@ -50,31 +49,30 @@ RENDERER_SCHEMAS: dict[str, type] = {"mesh": MeshRendererConfig, "gaussian": Gau
 
 
 def load_renderer_config(name: str = "mesh", overrides: list[str] | tuple[str, ...] = ()):
-    """Compose ``conf/renderer/<name>.yaml`` on its own and validate it.
+    """Compose the flight config with ``renderer=<name>`` and validate it: ``(renderer config, camera config)``.
 
-    Overrides read as in a full composition (``renderer.camera.fx_px=500``; the
-    ``renderer.`` prefix may be left out).  Raises ``ConfigError`` with one line
-    naming the key.
+    Overrides read as in a full composition (``renderer.supersample=2``,
+    ``camera.pitch_down_deg=12``; a key with neither prefix is the renderer's).
+    Raises ``ConfigError`` with one line naming the key.
     """
-    from hydra import compose, initialize_config_dir
-
-    from vitlctl.config import CONF_DIR, VERSION_BASE, ConfigError, ensure_registered, explain, validate
+    from vitlctl.config import CONF_DIR, ConfigError, compose, explain, validate
 
     if not (CONF_DIR / "renderer" / f"{name}.yaml").exists():
         options = ", ".join(sorted(p.stem for p in (CONF_DIR / "renderer").glob("*.yaml")))
         raise ConfigError(f"renderer: no option {name!r}; options: {options}")
-    ensure_registered()
+    ovr = [o if o.lstrip("+~").startswith(("renderer.", "camera.")) else "renderer." + o for o in overrides]
     try:
-        with initialize_config_dir(config_dir=str(CONF_DIR), version_base=VERSION_BASE):
-            ovr = [o if o.lstrip("+~").startswith("renderer.") else "renderer." + o for o in overrides]
-            cfg = compose(f"renderer/{name}", overrides=ovr)
+        cfg = compose([f"renderer={name}", *ovr])
     except Exception as exc:  # noqa: BLE001 - Hydra/OmegaConf composition errors, as one line
         raise ConfigError(explain(exc)) from None
-    return validate(cfg)["renderer"]
+    typed = validate(cfg)
+    return typed.renderer, typed.camera
 
 
 def load_renderer(name: str = "mesh", overrides: list[str] | tuple[str, ...] = ()):
-    """Build the renderer an option describes (see ``load_renderer_config``)."""
+    """Build the renderer an option describes, with the composed camera (see ``load_renderer_config``)."""
     from vitlctl.config import build
+    from vitlctl.scene.camera import Camera
 
-    return build(load_renderer_config(name, overrides))
+    renderer, camera = load_renderer_config(name, overrides)
+    return build(renderer, camera=Camera.from_config(camera))

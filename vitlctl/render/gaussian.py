@@ -139,10 +139,10 @@ class GaussianRenderer:
     name = "gaussian"
 
     def __init__(self, cfg: GaussianRendererConfig | None = None, model: GaussianModel | None = None,
-                 ship: ShipModel | None = None):
+                 ship: ShipModel | None = None, camera: Camera | None = None):
         self.cfg = cfg or GaussianRendererConfig()
         self.ship = ship or build_ship()
-        self.camera = Camera.from_config(self.cfg.camera)
+        self.camera = camera or Camera.default()
         if model is None:
             if self.cfg.ply_path:
                 model = read_ply(Path(self.cfg.ply_path).expanduser())

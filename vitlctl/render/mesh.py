@@ -36,10 +36,11 @@ class MeshRenderer:
 
     name = "mesh"
 
-    def __init__(self, cfg: MeshRendererConfig | None = None, ship: ShipModel | None = None):
+    def __init__(self, cfg: MeshRendererConfig | None = None, ship: ShipModel | None = None,
+                 camera: Camera | None = None):
         self.cfg = cfg or MeshRendererConfig()
         self.ship = ship or build_ship()
-        self.camera = Camera.from_config(self.cfg.camera)
+        self.camera = camera or Camera.default()
         self._raster_camera = self.camera.scaled(self.cfg.supersample) if self.cfg.supersample > 1 else self.camera
         m = self.ship
         self._tri = m.tri_vertices.astype(np.float64)

@@ -296,6 +296,7 @@ def run_ground(spec: ProcessSpec) -> None:
     from vitlctl.seeding import component_rng
     from vitlctl.transport import LinkEmulator, LinkModel, Subscriber
     from vitlctl.vehicle import Quadrotor
+    from vitlctl.scene.camera import Camera
     from vitlctl.frames import Pose
 
     from vitlctl.core import so3
@@ -305,7 +306,7 @@ def run_ground(spec: ProcessSpec) -> None:
     rt = cfg.runtime
     vehicle = Quadrotor(cfg.vehicle)
     ship = ship_pose(cfg)
-    renderer = build(cfg.renderer)
+    renderer = build(cfg.renderer, camera=Camera.from_config(cfg.camera))
     cam = renderer.camera
     sched = GridScheduler(cfg.scheduling.rate_hz, cfg.scheduling.instances, t0=cfg.scheduling.start_s)
     link = LinkEmulator(LinkModel(rt.link.latency_s, rt.link.jitter_s, rt.link.loss), component_rng(cfg.seed, "link"))
@@ -436,7 +437,7 @@ def make_instance_estimator(cfg, instance: int):
     from vitlctl.perception.node import estimator_from_config
     from vitlctl.scene.camera import Camera
 
-    est = estimator_from_config(pc, Camera.from_config(cfg.renderer.camera))
+    est = estimator_from_config(pc, Camera.from_config(cfg.camera))
 
     def learned(img):
         fix = est.estimate(img.pixels, img.t, instance)
@@ -467,7 +468,7 @@ def run_fc(spec: ProcessSpec) -> None:
     cfg = spec.config
     rt = cfg.runtime
     vehicle = Quadrotor(cfg.vehicle)
-    camera = Camera.from_config(cfg.renderer.camera)
+    camera = Camera.from_config(cfg.camera)
     traj = plan(cfg.mission, vehicle.gear_height)
     mission = MissionNode(cfg.mission, traj, rt.dt_s, vehicle.gear_height)
     estimator = build(cfg.estimator, vehicle=vehicle, ship=ship_pose(cfg), period_s=rt.dt_s, camera=camera)

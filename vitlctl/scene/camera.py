@@ -33,6 +33,11 @@ class Camera:
         T_BC = Pose(camera_rotation_forward(cfg.pitch_down_deg), np.asarray(cfg.position_in_body_m, dtype=float))
         return Camera(int(cfg.width_px), int(cfg.height_px), K, T_BC, float(cfg.near_m))
 
+    @staticmethod
+    def default() -> "Camera":
+        """The camera of ``CameraConfig()``'s defaults (= ``conf/camera/default.yaml``: the frames the network learnt)."""
+        return Camera.from_config(CameraConfig())
+
     @property
     def fx(self) -> float:
         return float(self.K[0, 0])

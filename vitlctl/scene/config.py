@@ -1,8 +1,9 @@
 """Config schemas of the scene: the camera, the nominal look of sea and sky, and its randomisation.
 
-These are nested inside each renderer option (``renderer.camera``,
-``renderer.appearance``, ``renderer.randomize``), so one option describes one
-complete image source.  Colours are RGB in [0, 1].
+The camera is its own config group (``camera``: intrinsics and T_BC, used by
+the renderer, the perception, the filter and the GUI); the look and its
+randomisation are nested inside each renderer option (``renderer.appearance``,
+``renderer.randomize``).  Colours are RGB in [0, 1].
 """
 
 from __future__ import annotations

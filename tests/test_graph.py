@@ -1,0 +1,67 @@
+"""The flight graph: one camera for every component, the renderer the config names, one safety node."""
+
+import numpy as np
+import pytest
+
+from vitlctl.config import compose, validate
+from vitlctl.pipeline import build_flight
+
+
+def _nodes(overrides):
+    flight = build_flight(validate(compose(overrides)))
+    return {n.name: n for n in flight.nodes}
+
+
+@pytest.mark.parametrize("renderer, cls", [("mesh", "MeshRenderer"), ("gaussian", "GaussianRenderer")])
+def test_the_renderer_the_config_names_renders_the_fixes_with_the_flights_camera(renderer, cls):
+    """``renderer=gaussian`` is what the TNN-MO sees in simulated time (it used to be the mesh whatever the
+    config said); ``camera.*`` reaches the renderer, the PnP and the filter alike."""
+    small = ["renderer.procedural_gaussians=2000"] if renderer == "gaussian" else []
+    nodes = _nodes([f"renderer={renderer}", *small, "camera.fx_px=400", "camera.pitch_down_deg=12"])
+    perception = nodes["perception"]
+    assert type(perception.renderer).__name__ == cls
+    cam = perception.renderer.camera
+    assert cam.fx == 400.0 and perception.estimator.K[0, 0] == 400.0
+    for T_BC in (perception.estimator.T_CB.inverse(), nodes["estimator"].T_BC):
+        np.testing.assert_allclose(T_BC.R, cam.T_BC.R, atol=1e-12)
+        np.testing.assert_allclose(T_BC.p, cam.T_BC.p, atol=1e-12)
+    # 12 deg down: the optical axis (camera z) in the body is (cos 12, 0, -sin 12)
+    np.testing.assert_allclose(cam.T_BC.R[:, 2], [np.cos(np.deg2rad(12)), 0.0, -np.sin(np.deg2rad(12))], atol=1e-12)
+
+
+def test_the_renderer_has_no_camera_of_its_own():
+    """The camera lives in one group: a renderer key ``camera`` is an unknown key, named in one line."""
+    from vitlctl.config import ConfigError, explain
+
+    with pytest.raises(Exception) as exc:
+        validate(compose(["renderer.camera.fx_px=400"]))
+    msg = explain(exc.value) if not isinstance(exc.value, ConfigError) else str(exc.value)
+    assert "renderer.camera" in msg and "\n" not in msg
+
+
+def test_one_safety_node_in_the_graph_of_both_runtimes():
+    """The graph names the safety node; the simulated flight builds it; the real-time ends include its reasons."""
+    from vitlctl.nodes.safety import FLIGHT_ENDS, STOP_REASONS, SafetyNode
+    from vitlctl.pipeline import load_graph
+
+    graph = load_graph("vitl")
+    assert [n.name for n in graph.nodes if n.role == "onboard"][-1] == "safety"
+    safety = _nodes(["perception=oracle", "run.abort_tracking_error_m=2.5"])["safety"]
+    assert isinstance(safety, SafetyNode) and safety.abort_m == 2.5 and safety.period_s == pytest.approx(0.1)
+    assert set(STOP_REASONS) <= set(FLIGHT_ENDS)
+
+
+def test_safety_check_known_answers():
+    from vitlctl.messages import State
+    from vitlctl.nodes.safety import unsafe
+
+    def state(x, v=(0.0, 0.0, 0.0)):
+        return State(0.0, np.asarray(x, float), np.asarray(v, float), np.eye(3), np.zeros(3), np.zeros(4),
+                     np.zeros(3), False)
+
+    assert unsafe(state([0.0, 0.0, 1.0]), np.array([0.0, 0.0, 1.0]), 3.0) is None
+    assert unsafe(state([2.9, 0.0, 1.0]), np.array([0.0, 0.0, 1.0]), 3.0) is None
+    assert unsafe(state([3.1, 0.0, 1.0]), np.array([0.0, 0.0, 1.0]), 3.0)[0] == "tracking_lost"
+    assert unsafe(state([3.1, 0.0, 1.0]), np.array([0.0, 0.0, 1.0]), 0.0) is None  # 0: never
+    assert unsafe(state([0.0, 0.0, 1.0], [0.0, 0.0, 1e4]), None, 3.0)[0] == "diverged"
+    assert unsafe(state([np.nan, 0.0, 1.0]), None, 0.0)[0] == "diverged"
