@@ -603,7 +603,7 @@ def test_the_first_fix_gets_the_checks_every_fix_gets():
     """Before the filter has started, a fix with a NaN or non-positive-definite covariance (or a bad rotation)
     is a counted rejection, not a crash; the next good fix starts the filter."""
     from vitlctl.config import build, compose, validate
-    from vitlctl.pipeline import ship_pose
+    from vitlctl.graph import ship_pose
     from vitlctl.scene.camera import Camera
     from vitlctl.vehicle import Quadrotor
 

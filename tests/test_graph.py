@@ -21,8 +21,9 @@ def test_the_renderer_the_config_names_renders_the_fixes_with_the_flights_camera
     perception = nodes["perception"]
     assert type(perception.renderer).__name__ == cls
     cam = perception.renderer.camera
-    assert cam.fx == 400.0 and perception.estimator.K[0, 0] == 400.0
-    for T_BC in (perception.estimator.T_CB.inverse(), nodes["estimator"].T_BC):
+    net = perception.estimator.estimator  # the TNN-MO inside the frame estimator that both runtimes run
+    assert cam.fx == 400.0 and net.K[0, 0] == 400.0
+    for T_BC in (net.T_CB.inverse(), nodes["estimator"].T_BC):
         np.testing.assert_allclose(T_BC.R, cam.T_BC.R, atol=1e-12)
         np.testing.assert_allclose(T_BC.p, cam.T_BC.p, atol=1e-12)
     # 12 deg down: the optical axis (camera z) in the body is (cos 12, 0, -sin 12)
@@ -42,7 +43,7 @@ def test_the_renderer_has_no_camera_of_its_own():
 def test_one_safety_node_in_the_graph_of_both_runtimes():
     """The graph names the safety node; the simulated flight builds it; the real-time ends include its reasons."""
     from vitlctl.nodes.safety import FLIGHT_ENDS, STOP_REASONS, SafetyNode
-    from vitlctl.pipeline import load_graph
+    from vitlctl.graph import load_graph
 
     graph = load_graph("vitl")
     assert [n.name for n in graph.nodes if n.role == "onboard"][-1] == "safety"
@@ -65,3 +66,85 @@ def test_safety_check_known_answers():
     assert unsafe(state([3.1, 0.0, 1.0]), np.array([0.0, 0.0, 1.0]), 0.0) is None  # 0: never
     assert unsafe(state([0.0, 0.0, 1.0], [0.0, 0.0, 1e4]), None, 3.0)[0] == "diverged"
     assert unsafe(state([np.nan, 0.0, 1.0]), None, 0.0)[0] == "diverged"
+
+
+def test_the_config_package_loads_no_implementation():
+    """Reading and checking a config (composition, validation) loads none of the heavy libraries."""
+    import subprocess
+    import sys
+
+    code = ("import sys; from vitlctl.config import compose, validate; import vitlctl.config.schema; "
+            "validate(compose(['renderer=gaussian', 'runtime=realtime'])); "
+            "print(','.join(m for m in ('torch', 'zmq', 'numba', 'viser', 'cv2') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
+    assert out == ""
+
+
+def _import_graph():
+    """Every vitlctl module -> the vitlctl modules it imports, at any level (function bodies too)."""
+    import ast
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    mods = {}
+    for p in (root / "vitlctl").rglob("*.py"):
+        name = ".".join(p.relative_to(root).with_suffix("").parts).removesuffix(".__init__")
+        mods[name] = p
+
+    def resolve(name):
+        while name and name not in mods:
+            name = name.rpartition(".")[0]
+        return name or None
+
+    edges = {m: set() for m in mods}
+    for m, p in mods.items():
+        for n in ast.walk(ast.parse(p.read_text())):
+            targets = []
+            if isinstance(n, ast.ImportFrom) and n.level == 0 and (n.module or "").startswith("vitlctl"):
+                targets = [f"{n.module}.{a.name}" for a in n.names]
+            elif isinstance(n, ast.Import):
+                targets = [a.name for a in n.names if a.name.startswith("vitlctl")]
+            edges[m] |= {t for t in map(resolve, targets) if t and t != m}
+    return edges
+
+
+def _cycles(edges):
+    """Strongly connected components with more than one module (Tarjan)."""
+    index, low, stack, on, out = {}, {}, [], set(), []
+
+    def visit(v):
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on.add(v)
+        for w in edges[v]:
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                out.append(sorted(comp))
+
+    for v in edges:
+        if v not in index:
+            visit(v)
+    return out
+
+
+def test_no_import_cycles_in_the_package():
+    """Over every import, function bodies included: an import pushed into a function hides a cycle, it does
+    not remove it.  The config package imports nothing outside itself."""
+    edges = _import_graph()
+    assert _cycles(edges) == []
+    config = {m for m in edges if m == "vitlctl.config" or m.startswith("vitlctl.config.")}
+    assert {t for m in config for t in edges[m]} <= config | {"vitlctl.plugins"}
+    # the check can fail: a cycle added to the graph is found
+    assert _cycles({**edges, "vitlctl.config": edges["vitlctl.config"] | {"vitlctl.pipeline"}})

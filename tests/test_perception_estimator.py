@@ -4,14 +4,14 @@ ONNX export, and the ``perception=tnnmo`` flight node."""
 import numpy as np
 import pytest
 
-from vitlctl.config.schema import GridSchedulingConfig
+from vitlctl.config.scheduling import GridSchedulingConfig
 from vitlctl.frames import Pose
 from vitlctl.messages import State
-from vitlctl.perception.config import TnnmoPerceptionConfig
+from vitlctl.config.perception import TnnmoPerceptionConfig
 from vitlctl.perception.data import EVAL_SEED, MISSION_ENVELOPE, render_sample
 from vitlctl.perception.estimator import DEFAULT_CHECKPOINT, TnnmoEstimator
 from vitlctl.perception.eval import evaluate, pose_errors
-from vitlctl.render.config import MeshRendererConfig
+from vitlctl.config.renderer import MeshRendererConfig
 from vitlctl.render.mesh import MeshRenderer
 from vitlctl.scene.camera import Camera
 

@@ -8,7 +8,7 @@ import pytest
 
 from vitlctl.config import ConfigError
 from vitlctl.frames import Pose
-from vitlctl.render.config import GaussianRendererConfig, MeshRendererConfig
+from vitlctl.config.renderer import GaussianRendererConfig, MeshRendererConfig
 from vitlctl.render.export import ship_gaussians
 from vitlctl.render.gaussian import GaussianRenderer, gsplat_status
 from vitlctl.render.gaussian_ref import render_reference
@@ -16,7 +16,8 @@ from vitlctl.render.mesh import MeshRenderer
 from vitlctl.render.ply import GaussianModel, PlyFormatError, read_ply, write_ply
 from vitlctl.scene import randomize
 from vitlctl.scene.camera import Camera, body_pose
-from vitlctl.scene.config import AppearanceConfig, CameraConfig
+from vitlctl.config.camera import CameraConfig
+from vitlctl.config.scene import AppearanceConfig
 
 SMALL = CameraConfig(width_px=160, height_px=120, fx_px=105.0, fy_px=105.0, cx_px=79.5, cy_px=59.5)
 HALF = CameraConfig(width_px=320, height_px=240, fx_px=210.0, fy_px=210.0, cx_px=159.5, cy_px=119.5)

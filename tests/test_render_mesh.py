@@ -4,11 +4,13 @@ import numpy as np
 import pytest
 
 from vitlctl.config import ConfigError, build
-from vitlctl.render.config import MeshRendererConfig, load_renderer, load_renderer_config
+from vitlctl.config.renderer import MeshRendererConfig
+from vitlctl.render.load import load_renderer, load_renderer_config
 from vitlctl.render.mesh import MeshRenderer
 from vitlctl.scene import randomize
 from vitlctl.scene.camera import Camera, body_pose
-from vitlctl.scene.config import AppearanceConfig, CameraConfig
+from vitlctl.config.camera import CameraConfig
+from vitlctl.config.scene import AppearanceConfig
 
 
 @pytest.fixture(scope="module")

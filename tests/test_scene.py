@@ -8,7 +8,8 @@ from vitlctl.frames import Pose, camera_rotation_forward
 from vitlctl.render.mesh import MeshRenderer
 from vitlctl.scene import randomize
 from vitlctl.scene.camera import Camera, body_pose
-from vitlctl.scene.config import AppearanceConfig, CameraConfig, RandomizeConfig
+from vitlctl.config.camera import CameraConfig
+from vitlctl.config.scene import AppearanceConfig, RandomizeConfig
 from vitlctl.scene.ship import (COMPONENT_BOXES, COMPONENTS, build_ship, keypoint_view, occluded_mask,
                                 segment_penetration)
 

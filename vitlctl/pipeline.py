@@ -16,7 +16,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 from omegaconf import DictConfig, OmegaConf
 
 from vitlctl import messages
@@ -24,7 +23,7 @@ from vitlctl.config import ConfigError, build, validate
 from vitlctl.config.schema import VitlConfig
 from vitlctl.core.trajectory import Trajectory
 from vitlctl.evaluation import align, consistency_of, evaluate, nees_series
-from vitlctl.frames import Pose
+from vitlctl.graph import SAFETY_PERIOD_S, Graph, check_graph, load_graph, ship_pose
 from vitlctl.nodes.base import Node
 from vitlctl.nodes.mission import MissionNode, plan
 from vitlctl.nodes.safety import SafetyNode
@@ -33,56 +32,6 @@ from vitlctl.scene.camera import Camera
 from vitlctl.seeding import component_rng
 from vitlctl.vehicle import Quadrotor
 
-PIPELINES_DIR = Path(__file__).resolve().parents[1] / "pipelines"
-SAFETY_PERIOD_S = 0.1  # the safety checks' rate: 10 Hz
-
-
-@dataclass(frozen=True)
-class GraphNode:
-    name: str
-    role: str
-    built_from: str
-
-
-@dataclass(frozen=True)
-class Graph:
-    name: str
-    roles: dict[str, str]
-    topics: dict[str, str]
-    nodes: tuple[GraphNode, ...]
-
-
-def load_graph(name: str = "vitl") -> Graph:
-    path = PIPELINES_DIR / f"{name}.yaml"
-    if not path.is_file():
-        raise ConfigError(f"pipeline {name!r}: no file {path}")
-    raw = yaml.safe_load(path.read_text())
-    nodes = tuple(GraphNode(**n) for n in raw["nodes"])
-    graph = Graph(raw["name"], dict(raw["roles"]), dict(raw["topics"]), nodes)
-    for n in graph.nodes:
-        if n.role not in graph.roles:
-            raise ConfigError(f"pipeline {name}: node {n.name!r} has unknown role {n.role!r}")
-    for topic, type_name in graph.topics.items():
-        if type_name not in messages.MESSAGE_TYPES:
-            raise ConfigError(f"pipeline {name}: topic {topic!r} has unknown message type {type_name!r}")
-    return graph
-
-
-def check_graph(graph: Graph, built: dict[str, Node]) -> list[Node]:
-    """Nodes in graph order, after checking names and that every input has a producer."""
-    names = [n.name for n in graph.nodes]
-    missing = [n for n in names if n not in built]
-    if missing:
-        raise ConfigError(f"pipeline {graph.name}: nodes {missing} were not built by the config")
-    ordered = [built[n] for n in names]
-    produced = {t for n in ordered for t in n.publishes}
-    for n in ordered:
-        for t in n.subscribes:
-            if t not in graph.topics:
-                raise ConfigError(f"pipeline {graph.name}: node {n.name!r} reads undeclared topic {t!r}")
-            if t not in produced and t not in n.optional:
-                raise ConfigError(f"pipeline {graph.name}: nothing publishes {t!r}, which {n.name!r} reads")
-    return ordered
 
 
 @dataclass
@@ -94,11 +43,6 @@ class Flight:
     nodes: list[Node]
     mission: MissionNode
     graph: Graph
-
-
-def ship_pose(cfg: VitlConfig) -> Pose:
-    """T_WS from the ship config."""
-    return Pose.from_xyz_rpy_deg(cfg.ship.position_in_world_m, [0.0, 0.0, cfg.ship.yaw_in_world_deg])
 
 
 def fix_delay_bound_s(cfg: VitlConfig) -> float:
@@ -263,7 +207,7 @@ def evaluate_topics(topics: dict[str, dict], dt_s: float, estimator_summary: dic
 def run_flight(cfg: DictConfig, out_dir: Path, record: bool | None = None, extra_taps: tuple = (),
                control: FlightControl | None = None) -> FlightResult:
     """Validate, build, fly and evaluate; writes config.yaml, flight.mcap, metrics.json into ``out_dir``."""
-    from vitlctl.runtime.realtime import RealtimeRuntimeConfig
+    from vitlctl.config.runtime import RealtimeRuntimeConfig
 
     typed: VitlConfig = validate(cfg)
     out_dir = Path(out_dir)

@@ -3,11 +3,13 @@
 A plugin declares, in its own ``pyproject.toml``::
 
     [project.entry-points."vitlctl.plugins"]
-    mock = "vitlctl_mock:register"
+    mock = "vitlctl_mock.config:register"
 
-and ``register(cs: ConfigStore)`` stores its options (e.g. ``hardware/mock``)
+and ``register(cs: ConfigStore)`` (in a module that imports no implementation, so that
+reading a config stays light) stores its options (e.g. ``hardware/mock``)
 with the ``_target_`` classes the pipeline builds.  Nothing in vitlctl lists
-plugins by name.
+plugins by name; vitlctl's own options arrive the same way (entry point
+``builtin``), so a plugin's option is a first-class citizen.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from importlib.metadata import entry_points
 from hydra.core.config_store import ConfigStore
 
 ENTRY_POINT_GROUP = "vitlctl.plugins"
+BUILTIN = "builtin"  # vitlctl's own groups register through the same entry point (vitlctl.config.schema:register)
 
 
 def discover() -> dict[str, object]:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from vitlctl.config.schema import VehicleConfig
+from vitlctl.config.vehicle import VehicleConfig
 from vitlctl.core import dynamics
 from vitlctl.frames import G
 

@@ -31,15 +31,24 @@ class ConfigError(ValueError):
 
 
 def ensure_registered() -> None:
-    """Store the schemas and the plugins' options in Hydra's ConfigStore (once)."""
+    """Store every option's schema in Hydra's ConfigStore (once), through the ``vitlctl.plugins`` entry points.
+
+    The built-in groups come in by the same entry point as a plugin's
+    (``builtin = "vitlctl.config.schema:register"``); a checkout that was not
+    installed (no entry points) still gets them.
+    """
     global _registered
     if _registered:
         return
-    from vitlctl import plugins
-    from vitlctl.config import schema
+    from hydra.core.config_store import ConfigStore
 
-    schema.register()
-    plugins.register_all()
+    from vitlctl import plugins
+
+    names = plugins.register_all()
+    if plugins.BUILTIN not in names:
+        from vitlctl.config import schema
+
+        schema.register(ConfigStore.instance())
     _registered = True
 
 

@@ -13,8 +13,9 @@ import cv2
 import numpy as np
 
 from vitlctl.frames import Pose
-from vitlctl.render.config import MeshRendererConfig
-from vitlctl.scene.config import AppearanceConfig, CameraConfig
+from vitlctl.config.renderer import MeshRendererConfig
+from vitlctl.config.camera import CameraConfig
+from vitlctl.config.scene import AppearanceConfig
 
 
 def mesh_renderer_config(renderer_cfg) -> MeshRendererConfig:

@@ -15,10 +15,11 @@ from dataclasses import dataclass
 import numpy as np
 import yaml
 
-from vitlctl.config.schema import MissionConfig, VehicleConfig
+from vitlctl.config.mission import MissionConfig
+from vitlctl.config.vehicle import VehicleConfig
 from vitlctl.core.trajectory import Trajectory
 from vitlctl.frames import G
-from vitlctl.gui.config import ViewerConfig
+from vitlctl.config.viewer import ViewerConfig
 from vitlctl.nodes.mission import plan
 
 # The mission parameters the GUI edits: (key under mission., label, unit, lowest value).

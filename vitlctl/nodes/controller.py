@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from vitlctl.config.schema import GeometricControllerConfig
+from vitlctl.config.controller import GeometricControllerConfig
 from vitlctl.core import control
 from vitlctl.frames import G
 from vitlctl.messages import Command, Desired, Estimate

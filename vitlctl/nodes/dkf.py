@@ -7,7 +7,7 @@ from collections import Counter
 
 import numpy as np
 
-from vitlctl.config.schema import DkfEstimatorConfig
+from vitlctl.config.estimator import DkfEstimatorConfig
 from vitlctl.core import dkf as dkf_core
 from vitlctl.core.sensors import ImuNoise
 from vitlctl.estimation.dkf import CHECK_REASON, DelayedKalmanFilter

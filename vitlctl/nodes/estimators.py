@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from vitlctl.config.schema import MocapEstimatorConfig, TruthEstimatorConfig
+from vitlctl.config.estimator import MocapEstimatorConfig, TruthEstimatorConfig
 from vitlctl.core.sensors import ls_slope
 from vitlctl.frames import Pose
 from vitlctl.messages import Estimate, State

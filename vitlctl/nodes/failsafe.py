@@ -20,7 +20,7 @@ import math
 
 import numpy as np
 
-from vitlctl.config.schema import FailsafeConfig
+from vitlctl.config.failsafe import FailsafeConfig
 from vitlctl.messages import Desired, Estimate, Event, FixOutcome
 from vitlctl.nodes.base import Bus, Node
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from vitlctl.config.schema import MissionConfig
+from vitlctl.config.mission import MissionConfig
 from vitlctl.core.trajectory import Leg, Trajectory, land_after, plan_mission, stop_and_land
 from vitlctl.messages import Desired, Event
 from vitlctl.nodes.base import Bus, Node

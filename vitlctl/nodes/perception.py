@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from vitlctl.config.schema import GridSchedulingConfig, OraclePerceptionConfig
+from vitlctl.config.perception import OraclePerceptionConfig
+from vitlctl.config.scheduling import GridSchedulingConfig
 from vitlctl.core import sensors
 from vitlctl.core.scheduling import GridScheduler
+from vitlctl.frames import Pose
 from vitlctl.messages import Event, PoseMeasurement, State
 from vitlctl.nodes.base import Bus, Node
 from vitlctl.scene.camera import Camera
@@ -24,6 +26,11 @@ class GridPerception(Node):
     ``t`` from the true state ``state``, or ``None`` (no fix: counted in
     ``no_fix`` and announced on ``events``).  ``cfg`` needs ``link_s``,
     ``link_jitter_s``, ``inference_s`` and ``inference_jitter_s``.
+
+    Each perception option's node class also provides ``make_estimator(cfg,
+    camera, rng)``: the per-frame estimator (``FrameEstimator``) that both this
+    node (simulated time) and each real-time estimator instance run, so the
+    estimate of a frame is written once.
     """
 
     name = "perception"
@@ -59,8 +66,17 @@ class GridPerception(Node):
             "dropped": int(self.sched.dropped),
         }
 
+    estimator: "FrameEstimator"
+    renderer = None  # set by options whose estimator needs pixels
+
     def measure(self, state: State, t: float, instance: int) -> PoseMeasurement | None:
-        raise NotImplementedError
+        """The fix of the frame captured at ``t`` from the camera pose the true state gives."""
+        r_sc = np.asarray(state.R, float) @ self.r_bc
+        p_sc = np.asarray(state.x, float) + np.asarray(state.R, float) @ self.p_bc
+        pixels = None
+        if self.estimator.needs_pixels:
+            pixels = self.renderer.render(Pose(r_sc, p_sc), self.look_rng).image
+        return self.estimator.estimate(t, instance, p_sc, r_sc, pixels)
 
     def tick(self, t: float, bus: Bus) -> None:
         s = self.truth
@@ -84,6 +100,40 @@ class GridPerception(Node):
             bus.publish("fix", fix, delay_s=delay)
 
 
+class FrameEstimator:
+    """What an estimator instance does with one frame: ``estimate(t, instance, p_SC, R_SC, pixels)``.
+
+    ``t`` is the capture time, ``p_SC``/``R_SC`` the camera pose the frame was
+    rendered from (ground truth: only an emulated estimator may read it), and
+    ``pixels`` the frame (``None`` when ``needs_pixels`` is false).  Returns the
+    fix or ``None`` (no fix).  ``emulated``: the estimator computes nothing that
+    takes time, so a real-time instance holds the frame for the option's
+    ``inference_s`` (with its jitter) as the real network would.
+    """
+
+    needs_pixels = True
+    emulated = False
+
+    def estimate(self, t: float, instance: int, p_sc: np.ndarray, r_sc: np.ndarray,
+                 pixels: np.ndarray | None) -> PoseMeasurement | None:
+        raise NotImplementedError
+
+
+class OracleEstimator(FrameEstimator):
+    """The true camera pose plus the oracle's error model (``oracle_fix``)."""
+
+    needs_pixels = False
+    emulated = True
+
+    def __init__(self, cfg: OraclePerceptionConfig, rng: np.random.Generator):
+        self.cfg = cfg
+        self.rng = rng
+
+    def estimate(self, t, instance, p_sc, r_sc, pixels=None) -> PoseMeasurement:
+        p, r, cov = oracle_fix(self.cfg, p_sc, r_sc, self.rng)
+        return PoseMeasurement(t, p, r, cov, "oracle", instance)
+
+
 class OraclePerception(GridPerception):
     """The true camera pose at capture plus estimator-like noise, delivered late (timing: ``GridPerception``)."""
 
@@ -91,10 +141,11 @@ class OraclePerception(GridPerception):
                  camera: Camera, rng: np.random.Generator, period_s: float, renderer=None):
         # ``renderer`` (the flight's renderer option) is not used: the oracle renders nothing
         super().__init__(cfg, scheduling=scheduling, camera=camera, rng=rng, period_s=period_s)
+        self.estimator = self.make_estimator(cfg, camera, rng)  # one stream: timing and noise draws interleave
 
-    def measure(self, state: State, t: float, instance: int) -> PoseMeasurement:
-        p, r, cov = oracle_fix(self.cfg, state.x + state.R @ self.p_bc, state.R @ self.r_bc, self.rng)
-        return PoseMeasurement(t, p, r, cov, "oracle", instance)
+    @staticmethod
+    def make_estimator(cfg: OraclePerceptionConfig, camera: Camera, rng: np.random.Generator) -> OracleEstimator:
+        return OracleEstimator(cfg, rng)
 
 
 def oracle_fix(cfg: OraclePerceptionConfig, p_sc: np.ndarray, r_sc: np.ndarray, rng: np.random.Generator):

@@ -119,7 +119,7 @@ def eval_perception_cmd(
     """Pose error (m, % of range, deg), correct-fix rate, gross errors and NEES on renders the model never saw."""
     from rich.progress import Progress
 
-    from vitlctl.perception.config import TnnmoPerceptionConfig
+    from vitlctl.config.perception import TnnmoPerceptionConfig
     from vitlctl.perception.data import CALIBRATION_SEED, EVAL_SEED
     from vitlctl.perception.estimator import TnnmoEstimator
     from vitlctl.perception.eval import evaluate, print_table

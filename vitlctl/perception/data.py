@@ -164,7 +164,7 @@ def _fill(folder: str, spec_json: str, start: int, stop: int) -> None:
     """Worker: render frames [start, stop) into the open-memmap files of ``folder``."""
     import numba
 
-    from vitlctl.render.config import MeshRendererConfig
+    from vitlctl.config.renderer import MeshRendererConfig
     from vitlctl.render.mesh import MeshRenderer
 
     # One render thread per worker (the workers are the parallelism).  Set per call, not through the

@@ -39,7 +39,7 @@ import torch
 
 from vitlctl.frames import Pose
 from vitlctl.messages import PoseMeasurement
-from vitlctl.perception.config import TnnmoPerceptionConfig
+from vitlctl.config.perception import TnnmoPerceptionConfig
 from vitlctl.perception.data import TRAIN_ENVELOPE, PoseEnvelope
 from vitlctl.perception.fusion import ComponentFix, FusedFix, fuse
 from vitlctl.perception.pnp import MIN_POINTS, PnpResult, solve_component

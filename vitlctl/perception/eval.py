@@ -111,7 +111,7 @@ def evaluate(estimator, n: int = 200, seed: int = EVAL_SEED, envelope: PoseEnvel
              renderer=None, progress=None) -> dict:
     """Run ``estimator`` (a ``TnnmoEstimator``) on ``n`` held-out frames; the figures as a dict (module docstring)."""
     if renderer is None:
-        from vitlctl.render.config import MeshRendererConfig
+        from vitlctl.config.renderer import MeshRendererConfig
         from vitlctl.render.mesh import MeshRenderer
 
         renderer = MeshRenderer(MeshRendererConfig())

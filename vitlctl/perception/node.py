@@ -13,10 +13,9 @@ from __future__ import annotations
 import numpy as np
 
 from vitlctl.config import ConfigError
-from vitlctl.frames import Pose
-from vitlctl.messages import PoseMeasurement, State
-from vitlctl.nodes.perception import GridPerception
-from vitlctl.perception.config import TnnmoPerceptionConfig
+from vitlctl.messages import PoseMeasurement
+from vitlctl.nodes.perception import FrameEstimator, GridPerception
+from vitlctl.config.perception import TnnmoPerceptionConfig
 from vitlctl.scene.camera import Camera
 
 
@@ -40,26 +39,37 @@ def estimator_from_config(cfg: TnnmoPerceptionConfig, camera: Camera):
         raise ConfigError(f"perception.checkpoint: {exc}") from None
 
 
+class TnnmoFrameEstimator(FrameEstimator):
+    """``TnnmoEstimator`` on the frame's pixels (the pose it was rendered from is never read)."""
+
+    def __init__(self, estimator):
+        self.estimator = estimator
+
+    def estimate(self, t, instance, p_sc, r_sc, pixels) -> PoseMeasurement | None:
+        return self.estimator.estimate(pixels, t, instance)
+
+    def summary(self) -> dict:
+        return self.estimator.summary()
+
+
 class TnnmoPerception(GridPerception):
     """Rendered frames -> TNN-MO -> EPnP per component -> fused fix, delivered late."""
 
     def __init__(self, cfg: TnnmoPerceptionConfig, *, scheduling, vehicle=None, camera: Camera,
                  renderer=None, rng: np.random.Generator, period_s: float):
         from vitlctl.config import build
-        from vitlctl.render.config import MeshRendererConfig
+        from vitlctl.config.renderer import MeshRendererConfig
 
         super().__init__(cfg, scheduling=scheduling, camera=camera, rng=rng, period_s=period_s)
         # the flight's renderer option (mesh or Gaussian splats), with the flight's camera
         self.renderer = build(renderer if renderer is not None else MeshRendererConfig(), camera=camera)
-        self.estimator = estimator_from_config(cfg, camera)
-        self.T_BC = camera.T_BC
+        self.estimator = self.make_estimator(cfg, camera, rng)
         # Appearance draws get their own stream so that the timing draws stay those of the oracle.
         self.look_rng = np.random.default_rng(rng.integers(2**63)) if cfg.randomize_appearance else None
 
-    def measure(self, state: State, t: float, instance: int) -> PoseMeasurement | None:
-        T_SC = Pose(np.asarray(state.R, float), np.asarray(state.x, float)).compose(self.T_BC)
-        frame = self.renderer.render(T_SC, self.look_rng)
-        return self.estimator.estimate(frame.image, t, instance)
+    @staticmethod
+    def make_estimator(cfg: TnnmoPerceptionConfig, camera: Camera, rng: np.random.Generator) -> TnnmoFrameEstimator:
+        return TnnmoFrameEstimator(estimator_from_config(cfg, camera))
 
     def summary(self) -> dict:
         out = super().summary()

@@ -85,7 +85,7 @@ def compare(model: Tnnmo, path: str | Path, frames: np.ndarray) -> dict[str, flo
 def sample_frames(n: int = 2, seed: int = 123) -> np.ndarray:
     """(n, 3, 480, 640) float32 rendered frames from the mission envelope, to check an export on."""
     from vitlctl.perception.data import MISSION_ENVELOPE, render_sample
-    from vitlctl.render.config import MeshRendererConfig
+    from vitlctl.config.renderer import MeshRendererConfig
     from vitlctl.render.mesh import MeshRenderer
 
     r = MeshRenderer(MeshRendererConfig())

@@ -53,7 +53,7 @@ def bench_render(
     """
     import numba
 
-    from vitlctl.render.config import GaussianRendererConfig, MeshRendererConfig
+    from vitlctl.config.renderer import GaussianRendererConfig, MeshRendererConfig
     from vitlctl.render.export import ship_gaussians
     from vitlctl.render.gaussian import GaussianRenderer, gsplat_status
     from vitlctl.render.mesh import MeshRenderer

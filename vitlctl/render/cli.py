@@ -41,7 +41,7 @@ def export_ply(
     seed: int = typer.Option(0, help="Seed of the surplus-sample removal."),
 ):
     """Write the procedural ship as a standard (INRIA-layout) 3DGS .ply."""
-    from vitlctl.render.config import GaussianRendererConfig
+    from vitlctl.config.renderer import GaussianRendererConfig
     from vitlctl.render.export import ship_gaussians
     from vitlctl.render.ply import write_ply
     from vitlctl.scene import randomize
@@ -63,7 +63,7 @@ def export_ply(
 
 def _renderer(name: str, overrides: list[str]):
     from vitlctl.config import ConfigError
-    from vitlctl.render.config import load_renderer
+    from vitlctl.render.load import load_renderer
 
     try:
         return load_renderer(name, overrides)

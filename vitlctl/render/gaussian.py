@@ -21,7 +21,7 @@ from vitlctl.config import ConfigError
 from vitlctl.frames import Pose
 from vitlctl.render import gaussian_cpu as gk
 from vitlctl.render.background import background_image, composite, coprime_stride, to_u8
-from vitlctl.render.config import GaussianRendererConfig
+from vitlctl.config.renderer import GaussianRendererConfig
 from vitlctl.render.frame import RenderedFrame
 from vitlctl.render.ply import GaussianModel, read_ply
 from vitlctl.scene import randomize

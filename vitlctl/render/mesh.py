@@ -14,7 +14,7 @@ import numpy as np
 
 from vitlctl.frames import Pose
 from vitlctl.render.background import background_image, coprime_stride, to_u8
-from vitlctl.render.config import MeshRendererConfig
+from vitlctl.config.renderer import MeshRendererConfig
 from vitlctl.render.frame import RenderedFrame
 from vitlctl.render.raster import clip_and_project, rasterize
 from vitlctl.scene import randomize

@@ -29,53 +29,15 @@ import os
 import signal
 import time
 import traceback
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from vitlctl.config.fields import fld
+from vitlctl.config.runtime import RealtimeRuntimeConfig
 
-
-# --------------------------------------------------------------------------- config
-
-
-@dataclass
-class LinkConfig:
-    """The emulated ground -> onboard link (the paper's WiFi)."""
-
-    latency_s: float = fld(0.075, "mean one-way latency", unit="s", ge=0)
-    jitter_s: float = fld(0.01, "std of the latency", unit="s", ge=0)
-    loss: float = fld(0.0, "probability that a frame is lost", ge=0, lt=1)
-
-
-@dataclass
-class CurveConfig:
-    """CURVE keys for endpoints that are not loopback (zmq.auth certificate files; never in the repo)."""
-
-    secret_file: str = fld("", "this side's secret certificate file")
-    server_public_file: str = fld("", "the publishers' public certificate file")
-
-
-@dataclass
-class RealtimeRuntimeConfig:
-    """Separate processes on the wall clock over ZeroMQ (see ``vitlctl.runtime.realtime``)."""
-
-    _target_: str = "vitlctl.runtime.realtime.RealtimeRuntime"
-    dt_s: float = fld(0.005, "plant, IMU, Vicon and control period", unit="s", gt=0, le=0.1)
-    ground_host: str = fld("127.0.0.1", "address the plant and ground processes bind")
-    onboard_host: str = fld("127.0.0.1", "address the onboard processes bind")
-    base_port: int = fld(5600, "first TCP port; each process binds base_port + its slot", ge=1024, le=65000)
-    link: LinkConfig = field(default_factory=LinkConfig)
-    curve: CurveConfig = field(default_factory=CurveConfig)
-    start_delay_s: float = fld(0.5, "lead time from the start signal to t = 0 (after every process said hello)", unit="s", gt=0)
-    status_rate_hz: float = fld(2.0, "rate of the live status", unit="Hz", gt=0)
-    max_restarts: int = fld(3, "restarts of a dead estimator instance before it is given up", ge=0)
-    show_status: bool = fld(True, "live status table in the terminal")
-    max_duration_s: float = fld(1800.0, "stop the run after this much time at the latest", unit="s", gt=0)
-    torch_threads: int = fld(1, "intra-op threads of each estimator instance", ge=1)
-
+# --------------------------------------------------------------------------- endpoints
 
 SLOTS = {"plant": 0, "ground": 1, "fc": 2, "supervisor": 3, "recorder": 4}
 INSTANCE_SLOT0 = 10
@@ -243,7 +205,7 @@ def _status(pub, clock: _Clock, role: str, values: dict) -> None:
 def run_plant(spec: ProcessSpec) -> None:
     """Plant nodes (hardware plugin) on 200 Hz wall-clock ticks; commands arrive from the fc."""
     from vitlctl.config import build
-    from vitlctl.pipeline import ship_pose
+    from vitlctl.graph import ship_pose
     from vitlctl.transport import Subscriber
     from vitlctl.vehicle import Quadrotor
 
@@ -292,7 +254,7 @@ def run_ground(spec: ProcessSpec) -> None:
     from vitlctl.core.scheduling import GridScheduler
     from vitlctl.messages import Image
     from vitlctl.nodes.estimators import marker_to_body_in_ship
-    from vitlctl.pipeline import ship_pose
+    from vitlctl.graph import ship_pose
     from vitlctl.seeding import component_rng
     from vitlctl.transport import LinkEmulator, LinkModel, Subscriber
     from vitlctl.vehicle import Quadrotor
@@ -370,7 +332,6 @@ def run_ground(spec: ProcessSpec) -> None:
 
 def run_instance(spec: ProcessSpec) -> None:
     """One estimator instance: take a frame, estimate, publish the fix; frames that came while busy are dropped."""
-    from vitlctl.messages import PoseMeasurement
     from vitlctl.transport import Subscriber
 
     ctx, pub, control, keys = _child_setup(spec)
@@ -394,7 +355,7 @@ def run_instance(spec: ProcessSpec) -> None:
             if fix is None:
                 nofix += 1
             else:
-                pub.send("fix", PoseMeasurement(img.t, fix[0], fix[1], fix[2], fix[3], k))
+                pub.send("fix", fix)
                 done += 1
             dropped += len(images.drain())  # they arrived while this instance was busy
         if now >= next_status:
@@ -408,44 +369,36 @@ def run_instance(spec: ProcessSpec) -> None:
 
 
 def make_instance_estimator(cfg, instance: int):
-    """``estimate(image) -> (p_SC, R_SC, cov, source) | None`` for the configured perception option.
+    """``estimate(image) -> PoseMeasurement | None`` for the configured perception option.
 
-    ``perception=oracle`` perturbs the pose the frame was rendered from with
-    its error model and holds the instance for its inference time (the
-    emulated estimator); a learned estimator (``perception=tnnmo``) runs on
-    the pixels.
+    The option's own ``make_estimator`` (the one its simulated-time node runs)
+    builds the per-frame estimator; an emulated one (``perception=oracle``) is
+    held for the option's inference time, as the network would hold the instance.
     """
-    from vitlctl.config.schema import OraclePerceptionConfig
-    from vitlctl.nodes.perception import oracle_fix
+    import importlib
+    import sys
+
+    from vitlctl.scene.camera import Camera
     from vitlctl.seeding import component_rng
 
     pc = cfg.perception
-    if isinstance(pc, OraclePerceptionConfig):
-        rng = component_rng(cfg.seed, f"oracle-instance-{instance}")
+    module, _, name = pc._target_.rpartition(".")
+    node_cls = getattr(importlib.import_module(module), name)
+    rng = component_rng(cfg.seed, f"perception-instance-{instance}")
+    est = node_cls.make_estimator(pc, Camera.from_config(cfg.camera), rng)
+    if "torch" in sys.modules:  # a learned estimator: each instance gets the runtime's intra-op threads
+        sys.modules["torch"].set_num_threads(cfg.runtime.torch_threads)
 
-        def oracle(img):
-            t_end = time.perf_counter() + max(0.0, pc.inference_s + pc.inference_jitter_s * rng.standard_normal())
-            p, r, cov = oracle_fix(pc, img.p_SC, img.R_SC, rng)
-            while time.perf_counter() < t_end:  # the instance is busy for its inference time
-                time.sleep(min(0.005, max(0.0, t_end - time.perf_counter())))
-            return p, r, cov, "oracle"
+    def estimate(img):
+        t_end = time.perf_counter()
+        if est.emulated:  # the instance is busy for the option's inference time
+            t_end += max(0.0, pc.inference_s + pc.inference_jitter_s * rng.standard_normal())
+        fix = est.estimate(img.t, instance, img.p_SC, img.R_SC, img.pixels if est.needs_pixels else None)
+        while time.perf_counter() < t_end:
+            time.sleep(min(0.005, max(0.0, t_end - time.perf_counter())))
+        return fix
 
-        return oracle
-    import torch
-
-    torch.set_num_threads(cfg.runtime.torch_threads)
-    from vitlctl.perception.node import estimator_from_config
-    from vitlctl.scene.camera import Camera
-
-    est = estimator_from_config(pc, Camera.from_config(cfg.camera))
-
-    def learned(img):
-        fix = est.estimate(img.pixels, img.t, instance)
-        if fix is None:
-            return None
-        return fix.p, fix.R, fix.cov, fix.source
-
-    return learned
+    return estimate
 
 
 # --------------------------------------------------------------------------- flight computer
@@ -459,7 +412,7 @@ def run_fc(spec: ProcessSpec) -> None:
     from vitlctl.nodes.base import ticks_per_period
     from vitlctl.nodes.mission import MissionNode, plan
     from vitlctl.nodes.safety import SafetyNode
-    from vitlctl.pipeline import SAFETY_PERIOD_S, ship_pose
+    from vitlctl.graph import SAFETY_PERIOD_S, ship_pose
     from vitlctl.scene.camera import Camera
     from vitlctl.transport import Subscriber
     from vitlctl.vehicle import Quadrotor

@@ -16,7 +16,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from vitlctl.config.schema import SimRuntimeConfig
+from vitlctl.config.runtime import SimRuntimeConfig
 from vitlctl.nodes.base import Node, ticks_per_period
 
 Tap = Callable[[str, Any, float], None]

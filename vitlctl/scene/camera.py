@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from vitlctl.frames import Pose, camera_rotation_forward
-from vitlctl.scene.config import CameraConfig
+from vitlctl.config.camera import CameraConfig
 
 
 @dataclass(frozen=True)

@@ -13,7 +13,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from vitlctl.scene.config import AppearanceConfig, RandomizeConfig
+from vitlctl.config.scene import AppearanceConfig, RandomizeConfig
 
 TEXTURE_SIZE = 128
 TEXTURE_BANK = 8

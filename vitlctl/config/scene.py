@@ -1,9 +1,6 @@
-"""Config schemas of the scene: the camera, the nominal look of sea and sky, and its randomisation.
+"""The look of the scene (nested in each renderer option) and where the ship sits (the root's ``ship``).
 
-The camera is its own config group (``camera``: intrinsics and T_BC, used by
-the renderer, the perception, the filter and the GUI); the look and its
-randomisation are nested inside each renderer option (``renderer.appearance``,
-``renderer.randomize``).  Colours are RGB in [0, 1].
+Colours are RGB in [0, 1].
 """
 
 from __future__ import annotations
@@ -20,28 +17,6 @@ def _range_errors(obj, names: tuple[str, ...]) -> list[str]:
         if lo > hi:
             errs.append(f"{name}: low end {lo} exceeds high end {hi}")
     return errs
-
-
-@dataclass
-class CameraConfig:
-    """Pinhole camera (OpenCV frame C: x right, y down, z forward) and its body-from-camera extrinsic T_BC.
-
-    The defaults frame the ship's superstructure, bridge, funnel and flight-deck
-    rails along the whole outback leg (x = 0 .. -7.5 m at 1.0 m, facing the bow);
-    tests/test_scene.py checks it.  Pixel (u, v) = (0, 0) is the centre of the
-    top-left pixel.
-    """
-
-    width_px: int = fld(640, "image width", unit="px", gt=0)
-    height_px: int = fld(480, "image height", unit="px", gt=0)
-    fx_px: float = fld(420.0, "focal length along x (74.6 deg horizontal field of view at 640 px)", unit="px", gt=0)
-    fy_px: float = fld(420.0, "focal length along y", unit="px", gt=0)
-    cx_px: float = fld(319.5, "principal point x (pixel centres at integers)", unit="px")
-    cy_px: float = fld(239.5, "principal point y", unit="px")
-    position_in_body_m: list[float] = fld([0.10, 0.0, -0.05], "camera centre in the body frame (FLU)", unit="m",
-                                          length=3)
-    pitch_down_deg: float = fld(8.0, "tilt of the optical axis below body +x", unit="deg", ge=-90, le=90)
-    near_m: float = fld(0.05, "mesh renderer near clipping distance", unit="m", gt=0)
 
 
 @dataclass
@@ -95,4 +70,9 @@ class RandomizeConfig:
         )
 
 
-__all__ = ["CameraConfig", "AppearanceConfig", "RandomizeConfig"]
+@dataclass
+class ShipConfig:
+    """Where the (static, level) virtual ship sits in the lab's world frame."""
+
+    position_in_world_m: list[float] = fld([0.0, 0.0, 0.0], "origin of S in W", unit="m", length=3)
+    yaw_in_world_deg: float = fld(0.0, "heading of the ship's x axis in W", unit="deg")

@@ -1,7 +1,4 @@
-"""Config schema of the web GUI (root node ``viewer``; ``gui=true`` on ``vitlctl fly`` opens it).
-
-Light on purpose: ``vitlctl.config.schema`` imports it, so it must not import viser.
-"""
+"""The web GUI's settings (the root's ``viewer``; ``gui=true`` on ``vitlctl fly`` opens it)."""
 
 from __future__ import annotations
 

@@ -1,10 +1,45 @@
-"""Config schema of ``perception=tnnmo`` (``conf/perception/tnnmo.yaml``), registered in ``vitlctl.config.schema``."""
+"""The ``perception`` group: where the flight's pose fixes come from."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 from vitlctl.config.fields import fld
+
+
+@dataclass
+class OraclePerceptionConfig:
+    """True camera pose + estimator-like noise, delivered late (fast sweeps, no images).
+
+    Defaults: the paper's worst case, 0.55 s from capture to fix at 5 Hz from 2
+    instances (0.19 s render and WiFi + 0.36 s busy in inference, so each
+    instance waits 0.04 s of its 0.4 s slot: the explicit wait that keeps the
+    link's jitter from dropping frames), and the errors of the shipped TNN-MO
+    checkpoint (``perception=tnnmo``) measured on its calibration frames
+    (``data.CALIBRATION_SEED``, 200 outback poses, the 95 % of fixes with the
+    smallest NEES): 0.21 % of range in depth, 0.40 % / 0.72 % across (camera x /
+    y), 0.71 / 0.27 / 0.10 deg about the camera axes, lateral and rotation errors
+    correlated at 0.9.  The paper's own TNN-MO on real images is several times
+    noisier (0.66-0.97 % of range, 1.1-4.0 deg): ``depth_error_pct=1.0
+    lateral_error_pct=[0.3,0.3] attitude_sigma_deg=[1.5,1.5,1.5]
+    lateral_rotation_corr=0`` is the error model this option had before.
+    """
+
+    _target_: str = "vitlctl.nodes.perception.OraclePerception"
+    link_s: float = fld(0.19, "capture to instance: render + WiFi latency (mean)", unit="s", ge=0)
+    link_jitter_s: float = fld(0.01, "std of the link latency", unit="s", ge=0)
+    inference_s: float = fld(0.36, "time an instance is busy with one frame (mean)", unit="s", ge=0)
+    inference_jitter_s: float = fld(0.0, "std of the inference time", unit="s", ge=0)
+    depth_error_pct: float = fld(0.21, "position error along the optical axis, % of range to the ship (1 sigma)",
+                                 unit="%", ge=0)
+    lateral_error_pct: list[float] = fld([0.40, 0.72], "position error across the optical axis (camera x right, y down), "
+                                                       "% of range (1 sigma)", unit="%", ge=0, length=2)
+    attitude_sigma_deg: list[float] = fld([0.71, 0.27, 0.10], "attitude error about the camera's x, y, z axes (1 sigma)",
+                                          unit="deg", ge=0, length=3)
+    lateral_rotation_corr: float = fld(0.9, "correlation of each lateral error with the rotation that looks alike "
+                                            "(a monocular camera confuses them)", ge=0, lt=1)
+    reported_cov_scale: float = fld(1.0, "scale of the covariance the fixes report (1 = honest)", gt=0)
+    ship_reference_m: list[float] = fld([8.0, 0.0, 2.5], "ship point that range is measured to, in S", unit="m", length=3)
 
 
 @dataclass
@@ -46,3 +81,12 @@ class TnnmoPerceptionConfig:
     threads: int = fld(0, "torch intra-op threads for inference (0: leave torch's setting)", ge=0)
     ship_reference_m: list[float] = fld([8.0, 0.0, 2.5], "ship point that range is measured to, in S", unit="m",
                                         length=3)
+
+
+SCHEMAS: dict[str, type] = {"oracle": OraclePerceptionConfig, "tnnmo": TnnmoPerceptionConfig}
+
+
+def register(cs) -> None:
+    """Store this group's schemas in Hydra's ConfigStore under ``schema/perception/<option>``."""
+    for name, node in SCHEMAS.items():
+        cs.store(group="schema/perception", name=name, node=node)
