@@ -296,7 +296,7 @@ def test_sigkill_of_the_supervisor_takes_its_processes_down_and_the_log_is_finis
 
 
 def test_soak_reports_windows_and_trends_and_keeps_them_on_ctrl_c(tmp_path, monkeypatch):
-    from vitlctl.runtime.realtime import soak
+    from vitlctl.runtime.bench import soak
 
     monkeypatch.setenv("VITLCTL_TEST_MARK", "realtime")
     cfg = compose(["perception=oracle", "+mission=hover", "mission.hover_s=60", "runtime=realtime",
@@ -323,7 +323,8 @@ def test_soak_reports_windows_and_trends_and_keeps_them_on_ctrl_c(tmp_path, monk
 def test_the_tap_feed_hands_every_message_to_each_tap_and_survives_a_failing_one():
     import time
 
-    from vitlctl.runtime.realtime import _Clock, _TapFeed
+    from vitlctl.runtime.supervisor import _TapFeed
+    from vitlctl.runtime.wall import _Clock
 
     ctx = zmq.Context()
     ep = f"tcp://127.0.0.1:{free_base_port()}"
@@ -384,3 +385,49 @@ def test_realtime_safety_stops_a_vehicle_blown_away_as_simulated_time_does(tmp_p
     assert m["stop_reason"] == "tracking_lost" and m["duration_s"] < 5.0
     assert m["safety"]["reason"] == "tracking_lost" and "from the desired position" in m["safety"]["detail"]
     assert m["estimation"] is None  # stopped on the deck: nothing was flown to evaluate
+
+
+def test_the_graph_decides_which_process_runs_a_node(tmp_path):
+    """Move the safety node to the plant role in a copy of the graph: the plant process now runs it (it reads
+    the desired position the flight computer writes, routed because it crosses roles) and still stops the
+    blown-away vehicle; no runtime code changes."""
+    from pathlib import Path
+
+    import yaml
+
+    from vitlctl.pipeline import run_flight
+
+    raw = yaml.safe_load((Path(__file__).resolve().parents[1] / "pipelines" / "vitl.yaml").read_text())
+    for n in raw["nodes"]:
+        if n["name"] == "safety":
+            n["role"] = "plant"
+    graph = tmp_path / "safety_on_the_plant.yaml"
+    graph.write_text(yaml.safe_dump(raw))
+    cfg = compose(["perception=oracle", "+mission=hover", "mission.hover_s=30", "estimator=truth",
+                   "hardware.plant.disturbance_force_n=[0.0,0.0,500.0]", f"run.pipeline={graph}", "runtime=realtime",
+                   "runtime.show_status=false", f"runtime.base_port={free_base_port()}"])
+    result = run_flight(cfg, tmp_path / "run")
+    m = result.metrics
+    assert m["stop_reason"] == "tracking_lost" and m["safety"]["reason"] == "tracking_lost"
+    status = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert status["safety"]["stopped"]
+
+
+def test_both_runtimes_fly_the_same_hover_alike(tmp_path):
+    """The same configuration in simulated time and as processes: the same stop reason, estimation and control
+    MAE within 20 % or 1 cm, and the same number of fixes within what real time dropped."""
+    from vitlctl.pipeline import run_flight
+
+    common = ["perception=oracle", "+mission=hover", "mission.hover_s=4", "perception.inference_s=0.2"]
+    sim = run_flight(compose(common + ["run.record=false"]), tmp_path / "sim").metrics
+    rt = run_flight(compose(common + ["runtime=realtime", "runtime.show_status=false",
+                                      f"runtime.base_port={free_base_port()}"]), tmp_path / "rt").metrics
+    assert sim["stop_reason"] == rt["stop_reason"] == "mission_complete"
+    for part in ("estimation", "control"):
+        for q in ("position", "velocity"):
+            a, b = sim[part][q]["mae"], rt[part][q]["mae"]
+            assert abs(a - b) <= max(0.2 * a, 0.01), (part, q, a, b)
+    n_sim = sim["consistency"]["fixes_applied"]
+    n_rt = rt["consistency"]["fixes_applied"]
+    lost = rt["timing"]["dropped"] + rt["consistency"]["rejected"]["stale"] + 3  # + frames in flight at the ends
+    assert n_rt <= n_sim + 3 and n_sim - n_rt <= lost, (n_sim, n_rt, rt["timing"], rt["consistency"]["rejected"])

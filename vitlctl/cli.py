@@ -261,7 +261,7 @@ def bench_inference_cmd(
 
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
-    from vitlctl.runtime.realtime import bench_inference
+    from vitlctl.runtime.bench import bench_inference
 
     counts = _parse_instances(instances)
     if duration <= 0:
@@ -318,7 +318,7 @@ def soak(
 
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
-    from vitlctl.runtime.realtime import soak as run_soak
+    from vitlctl.runtime.bench import soak as run_soak
 
     overrides, _ = _split_args(list(ctx.args))
     overrides = ["+mission=hover", f"mission.hover_s={duration + 60:g}", "runtime=realtime",

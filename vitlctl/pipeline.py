@@ -23,13 +23,11 @@ from vitlctl.config import ConfigError, build, validate
 from vitlctl.config.schema import VitlConfig
 from vitlctl.core.trajectory import Trajectory
 from vitlctl.evaluation import align, consistency_of, evaluate, nees_series
-from vitlctl.graph import SAFETY_PERIOD_S, Graph, check_graph, load_graph, ship_pose
+from vitlctl.graph import Graph, build_nodes, check_graph, load_graph
 from vitlctl.nodes.base import Node
-from vitlctl.nodes.mission import MissionNode, plan
+from vitlctl.nodes.mission import MissionNode
 from vitlctl.nodes.safety import SafetyNode
 from vitlctl.records import McapRecorder
-from vitlctl.scene.camera import Camera
-from vitlctl.seeding import component_rng
 from vitlctl.vehicle import Quadrotor
 
 
@@ -77,42 +75,12 @@ def check_timing(cfg: VitlConfig) -> None:
 
 
 def build_flight(cfg: VitlConfig) -> Flight:
-    """Every node of the flight, from its config group."""
+    """Every node of the flight graph, from its config group (``graph.build_nodes``)."""
     check_timing(cfg)
-    vehicle: Quadrotor = build(cfg.vehicle)
     runtime = build(cfg.runtime)
-    dt = runtime.dt_s
-    ship = ship_pose(cfg)
-    if cfg.mission.altitude_m <= vehicle.gear_height:
-        raise ConfigError(
-            f"mission.altitude_m: {cfg.mission.altitude_m} m is not above the resting height {vehicle.gear_height} m"
-        )
-    trajectory = plan(cfg.mission, vehicle.gear_height)
-    start = np.array([cfg.mission.start_xy_m[0], cfg.mission.start_xy_m[1], vehicle.gear_height])
-    hardware = build(
-        cfg.hardware,
-        vehicle=vehicle,
-        ship=ship,
-        dt_s=dt,
-        substeps=getattr(cfg.runtime, "plant_substeps", 1),
-        start_xyz=start,
-        yaw_rad=trajectory.yaw_rad,
-        seed=cfg.seed,
-    )
-    mission = MissionNode(cfg.mission, trajectory, dt, vehicle.gear_height)
-    built: dict[str, Node] = dict(hardware.nodes())
-    built["mission"] = mission
-    camera = Camera.from_config(cfg.camera)
-    built["perception"] = build(
-        cfg.perception, scheduling=cfg.scheduling, vehicle=vehicle, camera=camera, renderer=cfg.renderer,
-        rng=component_rng(cfg.seed, "perception"), period_s=dt,
-    )
-    built["estimator"] = build(cfg.estimator, vehicle=vehicle, ship=ship, period_s=dt, camera=camera)
-    built["failsafe"] = build(cfg.failsafe, period_s=dt)
-    built["controller"] = build(cfg.controller, vehicle=vehicle)
-    built["safety"] = SafetyNode(cfg.run.abort_tracking_error_m, period_s=SAFETY_PERIOD_S)
-    graph = load_graph("vitl")
-    return Flight(cfg, vehicle, trajectory, runtime, check_graph(graph, built), mission, graph)
+    graph = load_graph(cfg.run.pipeline)
+    vehicle, trajectory, built = build_nodes(cfg, graph, runtime.dt_s, substeps=getattr(cfg.runtime, "plant_substeps", 1))
+    return Flight(cfg, vehicle, trajectory, runtime, check_graph(graph, built), built["mission"], graph)
 
 
 class Collector:
@@ -263,9 +231,8 @@ def run_flight_realtime(typed: VitlConfig, out_dir: Path, kill_instance_at: tupl
     from rich.console import Console
 
     from vitlctl.records import read_topics
-    from vitlctl.runtime.realtime import Supervisor
-
-    from vitlctl.runtime.realtime import ports_in_use
+    from vitlctl.runtime.supervisor import Supervisor
+    from vitlctl.runtime.wall import ports_in_use
 
     build_flight(typed)  # every config error surfaces here, before a process starts
     busy = ports_in_use(typed.runtime, typed.scheduling.instances)
@@ -283,10 +250,11 @@ def run_flight_realtime(typed: VitlConfig, out_dir: Path, kill_instance_at: tupl
 
         raise RecordingError(f"{out_dir / 'flight.mcap'}: the real-time flight logged no {', '.join(missing)}")
     fc = info["status"].get("fc", {})
-    metrics, evaluated_s, _ = evaluate_topics(topics, typed.runtime.dt_s, fc.get("estimator", {}))
-    for name in ("failsafe", "safety"):
-        if name in fc:
-            metrics[name] = fc[name]
+    nodes = {k: v for role in ("plant", "fc") for k, v in info["status"].get(role, {}).items() if isinstance(v, dict)}
+    metrics, evaluated_s, _ = evaluate_topics(topics, typed.runtime.dt_s, nodes.get("estimator", {}))
+    for name in ("failsafe", "safety"):  # wherever the graph ran them
+        if name in nodes:
+            metrics[name] = nodes[name]
     timing = {"deadline_misses_200hz": fc.get("deadline_misses_200hz", 0)}
     if "fix" in topics:
         fx = topics["fix"]

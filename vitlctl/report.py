@@ -162,9 +162,12 @@ def plot_trajectory_views(run: RunData, out: Path) -> list[Path]:
     ship = ship_outline()
     fig = plt.figure(figsize=(9, 6))
     ax = fig.add_subplot(projection="3d")
-    if ship:
-        for line in ship:
-            ax.plot(line[:, 0], line[:, 1], line[:, 2], color="0.55", lw=0.8)
+    if ship:  # one artist for the ~400 outlines (one plot() each took most of the report's time)
+        from mpl_toolkits.mplot3d.art3d import Line3DCollection
+
+        ax.add_collection3d(Line3DCollection(ship, colors="0.55", linewidths=0.8))
+        pts = np.vstack(ship)
+        ax.auto_scale_xyz(pts[:, 0], pts[:, 1], pts[:, 2])
     for key, d in (("desired", de), ("truth", tr), ("estimate", es)):
         ax.plot(d["x"][:, 0], d["x"][:, 1], d["x"][:, 2], color=COLORS[key], lw=1.2, label=key)
     ax.set_xlabel("x [m]")
@@ -176,9 +179,10 @@ def plot_trajectory_views(run: RunData, out: Path) -> list[Path]:
 
     fig, (top, side) = plt.subplots(2, 1, figsize=(9, 7))
     if ship:
-        for line in ship:
-            top.plot(line[:, 0], line[:, 1], color="0.6", lw=0.7)
-            side.plot(line[:, 0], line[:, 2], color="0.6", lw=0.7)
+        from matplotlib.collections import LineCollection
+
+        top.add_collection(LineCollection([line[:, [0, 1]] for line in ship], colors="0.6", linewidths=0.7))
+        side.add_collection(LineCollection([line[:, [0, 2]] for line in ship], colors="0.6", linewidths=0.7))
     for key, d in (("desired", de), ("truth", tr), ("estimate", es)):
         top.plot(d["x"][:, 0], d["x"][:, 1], color=COLORS[key], lw=1.2, label=key)
         side.plot(d["x"][:, 0], d["x"][:, 2], color=COLORS[key], lw=1.2, label=key)

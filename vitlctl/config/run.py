@@ -9,8 +9,10 @@ from vitlctl.config.fields import fld
 
 @dataclass
 class RunConfig:
-    """What a run writes."""
+    """What a run flies and writes."""
 
+    pipeline: str = fld("vitl", "the flight graph: a name in pipelines/ or the path of a graph .yaml (which node runs "
+                                "in which role: both runtimes read it)")
     record: bool = fld(True, "write the MCAP log of every topic")
     print_table: bool = fld(True, "print the evaluation table at the end")
     viz_rate_hz: float = fld(50.0, "rate of the Foxglove pose/transform views of truth and estimate (0: off)", unit="Hz", ge=0)

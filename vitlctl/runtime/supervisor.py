@@ -1,0 +1,290 @@
+"""The real-time supervisor: starts one process per role instance, watches them, restarts a dead
+estimator instance, ends the flight on a stop event, and stops everything cleanly.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import signal
+import time
+import traceback
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from vitlctl.config.runtime import RealtimeRuntimeConfig
+from vitlctl.runtime.wall import ProcessSpec, _Clock, _keys, endpoints
+
+
+def _exit_on_term(signum, frame):
+    raise SystemExit(0)  # unwinds: the recorder's finally still finishes the MCAP file
+
+
+def _die_with_supervisor() -> None:
+    """SIGTERM this process when its supervisor dies, even by SIGKILL (Linux ``PR_SET_PDEATHSIG``): no orphans."""
+    signal.signal(signal.SIGTERM, _exit_on_term)
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM))  # 1 = PR_SET_PDEATHSIG
+    except (OSError, AttributeError):  # not Linux: the supervisor's own shutdown is what stops us
+        pass
+    parent = mp.parent_process()
+    if parent is not None and os.getppid() != parent.pid:  # it died before the request took effect
+        raise SystemExit(0)
+
+
+def _child_main(target: str, spec: ProcessSpec) -> None:
+    _die_with_supervisor()
+    try:
+        from vitlctl.runtime import roles
+
+        getattr(roles, target)(spec)
+    except Exception:  # noqa: BLE001 - a child's crash is reported by the supervisor, with its traceback in the log
+        path = Path(spec.run_dir) / f"{spec.role}{'' if spec.instance < 0 else '-' + str(spec.instance)}.crash.txt"
+        path.write_text(traceback.format_exc())
+        raise SystemExit(1) from None
+
+
+@dataclass
+class Supervised:
+    name: str
+    target: str
+    spec: ProcessSpec
+    proc: Any = None
+    restarts: int = 0
+
+
+class _TapFeed:
+    """A thread that subscribes to the processes and hands every message to taps (the GUI's buffer)."""
+
+    def __init__(self, ctx, eps: list[str], keys, clock: _Clock, taps):
+        import threading
+
+        self._args = (ctx, eps, keys)
+        self.clock = clock
+        self.taps = tuple(taps)
+        self.delivered = 0
+        self.tap_errors = 0  # a tap that raised is counted and logged once; the feed and the flight go on
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="vitl-tap-feed", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        from vitlctl.transport import Subscriber
+
+        ctx, eps, keys = self._args
+        sub = Subscriber(ctx, eps, [""], keys, hwm=20000)
+        try:
+            while not self._stop.is_set():
+                m = sub.recv(timeout_ms=100)
+                if m is None:
+                    continue
+                topic, msg = m
+                if topic.startswith("status.") or topic == "control":
+                    continue
+                now = self.clock.now()
+                self.delivered += 1
+                for tap in self.taps:
+                    try:
+                        tap(topic, msg, now)
+                    except Exception:  # noqa: BLE001 - a viewer's bug must not blind the others
+                        self.tap_errors += 1
+                        if self.tap_errors == 1:
+                            import logging
+
+                            logging.getLogger(__name__).exception("a tap of the real-time stream raised (counted)")
+        finally:
+            sub.close()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5.0)
+
+
+class Supervisor:
+    """Starts the processes, watches them, restarts dead instances, stops everything cleanly."""
+
+    def __init__(self, typed_cfg, run_dir: Path, console=None):
+        self.cfg = typed_cfg
+        self.rt: RealtimeRuntimeConfig = typed_cfg.runtime
+        self.run_dir = Path(run_dir)
+        self.console = console
+        self.n = int(typed_cfg.scheduling.instances)
+        self.eps = endpoints(self.rt, self.n)
+        self.ctx_mp = mp.get_context("spawn")
+        self.children: dict[str, Supervised] = {}
+        self.events: list[tuple[float, str, str]] = []
+        self.status: dict[str, dict] = {}
+
+    def _start(self, s: Supervised) -> None:
+        s.proc = self.ctx_mp.Process(target=_child_main, args=(s.target, s.spec), name=f"vitlctl-{s.name}", daemon=False)
+        s.proc.start()
+
+    def run(self, kill_instance_at: tuple[int, float] | None = None, taps: tuple = (), control=None) -> dict:
+        """Fly; returns the supervisor's counters (restarts, stop reason).  ``kill_instance_at`` is for tests.
+
+        ``taps`` are called with every message the processes publish (a subscriber
+        thread; a slow tap only delays that thread, never a flight process);
+        ``control`` (a ``FlightControl``) is polled for Land (sent to the flight
+        computer) and Abort (the flight stops as ``aborted``).
+        """
+        import zmq
+
+        from vitlctl.messages import Event
+        from vitlctl.nodes.safety import FLIGHT_ENDS
+        from vitlctl.transport import Publisher, Subscriber
+
+        mk = lambda role, inst=-1: ProcessSpec(role, self.cfg, self.eps, -1.0, inst, str(self.run_dir))  # noqa: E731
+        self.children["recorder"] = Supervised("recorder", "run_recorder", mk("recorder"))
+        self.children["plant"] = Supervised("plant", "run_plant", mk("plant"))
+        self.children["ground"] = Supervised("ground", "run_ground", mk("ground"))
+        for k in range(self.n):
+            self.children[f"instance-{k}"] = Supervised(f"instance-{k}", "run_instance", mk("instance", k))
+        self.children["fc"] = Supervised("fc", "run_fc", mk("fc"))
+        ctx = zmq.Context()
+        keys = _keys(self.rt)
+        ctl = Publisher(ctx, self.eps["supervisor"], keys)
+        status = Subscriber(ctx, [ep for n, ep in self.eps.items() if n != "supervisor"], ["status.", "events"], keys)
+        time.sleep(0.2)  # let the subscriptions reach the children's publishers
+        for s in self.children.values():
+            self._start(s)
+        t0 = self._start_all(ctl, status)
+        for s in self.children.values():
+            s.spec.t0 = t0  # a restarted instance joins the running clock
+        clock = _Clock(t0)
+        feed = _TapFeed(ctx, [ep for n, ep in self.eps.items() if n != "recorder"], keys,
+                        clock, taps) if taps else None
+        reason = "max_duration"
+        live = None
+        if self.rt.show_status and self.console is not None:
+            from rich.live import Live
+
+            live = Live(self._table(clock), console=self.console, refresh_per_second=4, transient=False)
+            live.start()
+        killed = False
+        prev_sigint = signal.getsignal(signal.SIGINT)
+        interrupted = [False]
+
+        def on_sigint(signum, frame):
+            interrupted[0] = True
+
+        signal.signal(signal.SIGINT, on_sigint)
+        try:
+            while True:
+                now = clock.now()
+                for topic, msg in status.drain():
+                    if topic.startswith("status.") and msg.t >= 0:
+                        self.status[msg.role] = msg.values
+                    elif topic == "events" and msg.kind in FLIGHT_ENDS:
+                        reason = msg.kind
+                if control is not None and control.abort_requested:
+                    reason = "aborted"
+                if (reason in (*FLIGHT_ENDS, "aborted") or interrupted[0]
+                        or now > self.rt.max_duration_s):
+                    if interrupted[0]:
+                        reason = "interrupted"
+                    break
+                if control is not None and control.land_requested:
+                    control.land_requested = False
+                    ctl.send("control", Event(now, "land", "operator"))
+                if kill_instance_at is not None and not killed and now >= kill_instance_at[1]:
+                    victim = self.children[f"instance-{kill_instance_at[0]}"]
+                    os.kill(victim.proc.pid, signal.SIGKILL)
+                    killed = True
+                for name, s in self.children.items():
+                    if s.proc.is_alive():
+                        continue
+                    if name.startswith("instance-") and s.restarts < self.rt.max_restarts:
+                        s.restarts += 1
+                        detail = f"{name} exited with code {s.proc.exitcode}; restart {s.restarts}"
+                        self.events.append((now, "restart", detail))
+                        ctl.send("events", Event(now, "restart", detail))
+                        self._start(s)
+                    elif not name.startswith("instance-"):
+                        reason = f"{name}_died"
+                        break
+                if reason.endswith("_died"):
+                    break
+                if live is not None:
+                    live.update(self._table(clock))
+                time.sleep(0.05)
+        finally:
+            signal.signal(signal.SIGINT, prev_sigint)
+            if live is not None:
+                live.update(self._table(clock))
+                live.stop()
+                self.console.print()
+            self._shutdown(ctl, clock)
+            for topic, msg in status.drain():  # each process's last status, sent as it stopped
+                if topic.startswith("status.") and msg.t >= 0:
+                    self.status[msg.role] = msg.values
+            if feed is not None:
+                feed.stop()
+            ctx.destroy(linger=0)
+        return {"stop_reason": reason, "restarts": {n: s.restarts for n, s in self.children.items() if s.restarts},
+                "events": self.events, "status": self.status}
+
+    def _start_all(self, ctl, status) -> float:
+        """Wait for every process's hello, then give them all the same t0."""
+        from vitlctl.messages import Event
+
+        waiting = set(self.children)
+        deadline = time.monotonic() + 120.0
+        while waiting and time.monotonic() < deadline:
+            for topic, msg in status.drain():
+                if topic.startswith("status."):
+                    waiting.discard(msg.role)
+            dead = [n for n in waiting if not self.children[n].proc.is_alive()]
+            if dead:
+                ctl.send("control", Event(0.0, "stop", "supervisor"))
+                raise RuntimeError(f"realtime: {', '.join(dead)} exited while starting (see {self.run_dir}/*.crash.txt)")
+            time.sleep(0.05)
+        if waiting:
+            ctl.send("control", Event(0.0, "stop", "supervisor"))
+            raise RuntimeError(f"realtime: {', '.join(sorted(waiting))} did not start within 120 s")
+        t0 = time.monotonic() + self.rt.start_delay_s
+        for _ in range(5):
+            ctl.send("control", Event(0.0, "start", repr(t0)))
+            time.sleep(0.02)
+        return t0
+
+    def _shutdown(self, ctl, clock: _Clock) -> None:
+        from vitlctl.messages import Event
+
+        workers = [s for n, s in self.children.items() if n != "recorder"]
+        deadline = time.monotonic() + 10.0
+        while any(s.proc.is_alive() for s in workers) and time.monotonic() < deadline:
+            ctl.send("control", Event(clock.now(), "stop", "supervisor"))
+            time.sleep(0.1)
+        for s in workers:
+            if s.proc.is_alive():
+                s.proc.kill()
+            s.proc.join(timeout=5)
+        rec = self.children["recorder"]
+        deadline = time.monotonic() + 30.0
+        while rec.proc.is_alive() and time.monotonic() < deadline:
+            ctl.send("control", Event(clock.now(), "stop_recorder", "supervisor"))
+            rec.proc.join(timeout=0.2)
+        if rec.proc.is_alive():
+            rec.proc.kill()
+            rec.proc.join(timeout=5)
+
+    def _table(self, clock: _Clock):
+        from rich.table import Table
+
+        t = Table(title=f"vitlctl realtime  t = {clock.now():7.2f} s", expand=False)
+        for col in ("process", "state", "figures"):
+            t.add_column(col)
+        for name, s in self.children.items():
+            alive = s.proc is not None and s.proc.is_alive()
+            vals = self.status.get(name, {})
+            shown = ", ".join(
+                f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}" for k, v in vals.items() if not isinstance(v, dict)
+            )
+            state = "running" if alive else "stopped"
+            if s.restarts:
+                state += f" (restarted {s.restarts})"
+            t.add_row(name, state, shown)
+        return t

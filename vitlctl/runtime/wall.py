@@ -1,0 +1,164 @@
+"""The real-time runtime's plumbing: endpoints, the shared wall clock, the bus of one process, a child's start.
+"""
+
+from __future__ import annotations
+
+import signal
+import time
+from dataclasses import dataclass
+from typing import Any
+
+from vitlctl.config.runtime import RealtimeRuntimeConfig
+
+ROLE_PROCESS = {"plant": "plant", "onboard": "fc"}  # the process that runs each graph role's nodes
+
+
+SLOTS = {"plant": 0, "ground": 1, "fc": 2, "supervisor": 3, "recorder": 4}
+
+
+INSTANCE_SLOT0 = 10
+
+
+def endpoints(cfg: RealtimeRuntimeConfig, instances: int) -> dict[str, str]:
+    """Where each process publishes."""
+    g, o, b = cfg.ground_host, cfg.onboard_host, cfg.base_port
+    eps = {
+        "plant": f"tcp://{g}:{b + SLOTS['plant']}",
+        "ground": f"tcp://{g}:{b + SLOTS['ground']}",
+        "fc": f"tcp://{o}:{b + SLOTS['fc']}",
+        "supervisor": f"tcp://{g}:{b + SLOTS['supervisor']}",
+        "recorder": f"tcp://{g}:{b + SLOTS['recorder']}",
+    }
+    for k in range(instances):
+        eps[f"instance-{k}"] = f"tcp://{o}:{b + INSTANCE_SLOT0 + k}"
+    return eps
+
+
+def ports_in_use(cfg: RealtimeRuntimeConfig, instances: int) -> list[str]:
+    """The endpoints whose TCP port something on this machine already holds (another real-time run)."""
+    import socket
+
+    busy = []
+    for name, ep in endpoints(cfg, instances).items():
+        host, _, port = ep.removeprefix("tcp://").rpartition(":")
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sk:
+            sk.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as ZeroMQ binds: only a live listener blocks
+            try:
+                sk.bind((host, int(port)))
+            except OSError:
+                busy.append(f"{port} ({name})")
+    return busy
+
+
+@dataclass
+class ProcessSpec:
+    """Everything a child needs: picklable, so children can be spawned (not forked)."""
+
+    role: str
+    config: Any  # the typed VitlConfig
+    endpoints: dict[str, str]
+    t0: float  # monotonic time of t = 0
+    instance: int = -1
+    run_dir: str = ""
+
+
+def _keys(cfg: RealtimeRuntimeConfig):
+    from vitlctl.transport import CurveKeys
+
+    if cfg.curve.secret_file and cfg.curve.server_public_file:
+        return CurveKeys(cfg.curve.secret_file, cfg.curve.server_public_file)
+    return None
+
+
+class _Clock:
+    def __init__(self, t0: float):
+        self.t0 = t0
+
+    def now(self) -> float:
+        return time.monotonic() - self.t0
+
+    def sleep_until(self, t: float) -> None:
+        d = t - self.now()
+        if d > 0:
+            time.sleep(d)
+
+
+class WallBus:
+    """The Bus of one process: local delivery, the process's PUB socket, real delays."""
+
+    def __init__(self, nodes, pub, clock: _Clock):
+        self.subs: dict[str, list] = {}
+        for n in nodes:
+            for topic in n.subscribes:
+                self.subs.setdefault(topic, []).append(n)
+        self.pub = pub
+        self.clock = clock
+        self.now = 0.0
+        self._delayed: list = []
+        self._seq = 0
+
+    def publish(self, topic: str, msg: Any, delay_s: float = 0.0) -> None:
+        if delay_s > 0.0:
+            import heapq
+
+            self._seq += 1
+            heapq.heappush(self._delayed, (self.clock.now() + delay_s, self._seq, topic, msg))
+            return
+        self.deliver_local(topic, msg)
+        self.pub.send(topic, msg)
+
+    def deliver_local(self, topic: str, msg: Any) -> None:
+        for n in self.subs.get(topic, ()):
+            n.on_message(topic, msg, self.now)
+
+    def flush_due(self) -> None:
+        import heapq
+
+        now = self.clock.now()
+        while self._delayed and self._delayed[0][0] <= now:
+            _, _, topic, msg = heapq.heappop(self._delayed)
+            self.deliver_local(topic, msg)
+            self.pub.send(topic, msg)
+
+
+def _child_setup(spec: ProcessSpec):
+    """Common start of every child: ignore Ctrl-C (the supervisor stops us), open the sockets."""
+    import zmq
+
+    from vitlctl.transport import Publisher, Subscriber
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    ctx = zmq.Context()
+    rt = spec.config.runtime
+    keys = _keys(rt)
+    me = "ground" if spec.role == "ground-scripted" else spec.role if spec.instance < 0 else f"instance-{spec.instance}"
+    pub = Publisher(ctx, spec.endpoints[me], keys) if me in spec.endpoints else None
+    control = Subscriber(ctx, [spec.endpoints["supervisor"]], ["control"], keys)
+    return ctx, pub, control, keys
+
+
+def _wait_for_start(pub, control, role: str) -> float:
+    """Say hello until the supervisor sends ``start``; returns t0 (monotonic time of t = 0)."""
+    from vitlctl.messages import Status
+
+    while True:
+        pub.send(f"status.{role}", Status(-1.0, role, {"ready": True}))
+        for _topic, msg in control.drain():
+            if msg.kind == "start":
+                return float(msg.detail)
+            if msg.kind == "stop":
+                raise SystemExit(0)
+        time.sleep(0.05)
+
+
+def _stop_requested(control) -> bool:
+    for topic, msg in control.drain():
+        if msg.kind == "stop":
+            return True
+    return False
+
+
+def _status(pub, clock: _Clock, role: str, values: dict) -> None:
+    from vitlctl.messages import Status
+
+    pub.send(f"status.{role}", Status(clock.now(), role, values))
