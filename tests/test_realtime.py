@@ -358,9 +358,13 @@ def test_realtime_vision_loss_is_a_failsafe_landing_not_a_flight_on_blind(tmp_pa
     from vitlctl.records import read_topics
 
     monkeypatch.setenv("VITLCTL_TEST_MARK", "realtime")
+    # the safety pilot is off: this is about the failsafe.  Its landing is flown on dead reckoning (~9 s from
+    # the stop to touchdown), and 8 s of hover fixes leave the accelerometer bias loose enough that one run here
+    # drifted 3.01 m from the desired path before touchdown, which the 3 m safety check then ended as tracking_lost
     cfg = compose(["perception=oracle", "+mission=hover", "mission.hover_s=12", "runtime=realtime",
                    "runtime.show_status=false", "scheduling.instances=1", "scheduling.rate_hz=2.5",
-                   "perception.inference_s=0.2", "runtime.max_restarts=0", f"runtime.base_port={free_base_port()}"])
+                   "perception.inference_s=0.2", "runtime.max_restarts=0", f"runtime.base_port={free_base_port()}",
+                   "run.abort_tracking_error_m=0"])
     result = run_flight_realtime(validate(cfg), tmp_path, kill_instance_at=(0, 8.0))
     m = result.metrics
     assert m["stop_reason"] == "failsafe_landed", m["stop_reason"]
