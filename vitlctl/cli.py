@@ -14,10 +14,12 @@ import tempfile
 from pathlib import Path
 
 import typer
-from rich.console import Console
 from rich.table import Table
 
 from vitlctl.config import ConfigError, ensure_registered, expand_sweep, load
+from vitlctl.console import PASS_THROUGH as _PASS_THROUGH
+from vitlctl.console import console
+from vitlctl.console import fail as _fail
 
 app = typer.Typer(no_args_is_help=True, add_completion=False, help="Vision-in-the-loop validation of ship-based UAV flight.")
 bench_app = typer.Typer(no_args_is_help=True, help="Benchmarks: print a table and write JSON.")
@@ -42,17 +44,6 @@ def _register_subcommands() -> None:
 
 
 _register_subcommands()
-
-# Tables are wide: give them room even when stdout is not a terminal (CI logs, pipes).
-console = Console(width=max(Console().width, 120))
-err_console = Console(stderr=True)
-
-_PASS_THROUGH = {"allow_extra_args": True, "ignore_unknown_options": True}
-
-
-def _fail(message: str, code: int = 2):
-    err_console.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
-    raise typer.Exit(code)
 
 
 def _split_args(args: list[str]) -> tuple[list[str], bool]:

@@ -10,6 +10,7 @@ from omegaconf import DictConfig
 from rich.console import Console
 
 from vitlctl.config import CONF_DIR, VERSION_BASE, ConfigError, ensure_registered
+from vitlctl.console import error
 from vitlctl.evaluation import print_table
 from vitlctl.pipeline import run_flight
 
@@ -26,7 +27,7 @@ def task(cfg: DictConfig) -> dict:
         else:
             result = run_flight(cfg, out_dir)
     except ConfigError as exc:  # found only at launch (a port in use): one line, as the start-up checks
-        Console(stderr=True).print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
+        error(str(exc))
         raise SystemExit(2) from None
     console = Console()
     m = result.metrics

@@ -11,9 +11,9 @@ from omegaconf import DictConfig
 from rich.console import Console
 
 from vitlctl.config import ConfigError, load, validate
+from vitlctl.console import fail as _fail
 
 console = Console()
-err_console = Console(stderr=True)
 LOCAL_HOSTS = ("127.0.0.1", "localhost", "::1")
 
 
@@ -103,9 +103,6 @@ def gui_command(
         app.stop()
 
 
-def _fail(message: str, code: int = 2):
-    err_console.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
-    raise typer.Exit(code)
 
 
 def fly_with_gui(cfg: DictConfig, out_dir: Path, overrides: list[str] | tuple[str, ...]):

@@ -12,13 +12,10 @@ from pathlib import Path
 import typer
 from rich.console import Console
 
+from vitlctl.console import fail as _fail
+
 console = Console()
-err_console = Console(stderr=True)
 
-
-def _fail(message: str, code: int = 2):
-    err_console.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
-    raise typer.Exit(code)
 
 
 def train_cmd(

@@ -19,18 +19,13 @@ from pathlib import Path
 import typer
 from rich.console import Console
 
+from vitlctl.console import PASS_THROUGH as _PASS_THROUGH
+from vitlctl.console import fail as _fail
+
 render_app = typer.Typer(no_args_is_help=True, add_completion=False,
                          help="Render camera frames of the ship; export the ship as a 3DGS .ply.")
 
 console = Console()
-err_console = Console(stderr=True)
-
-_PASS_THROUGH = {"allow_extra_args": True, "ignore_unknown_options": True}
-
-
-def _fail(message: str, code: int = 2):
-    err_console.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
-    raise typer.Exit(code)
 
 
 @render_app.command("export-ply")
