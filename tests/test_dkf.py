@@ -628,3 +628,41 @@ def test_the_first_fix_gets_the_checks_every_fix_gets():
     node.on_message("imu", ImuSample(0.6, np.zeros(3), np.array([0.0, 0.0, G])), 0.6)
     summary = node.summary()
     assert summary["started"] and summary["rejected"]["nonfinite"] == 1 and summary["rejected"]["bad_covariance"] == 1
+
+
+def test_a_fix_ahead_of_a_lagging_filter_is_held_not_rejected():
+    """In real time the flight computer can run behind its IMU stream: a fix stamped up to ``hold_future_s``
+    ahead of the filter waits for the IMU to reach it and is then fused; one further ahead is a counted
+    ``future`` rejection, as before."""
+    from vitlctl.config import build, compose, validate
+    from vitlctl.graph import ship_pose
+    from vitlctl.scene.camera import Camera
+    from vitlctl.vehicle import Quadrotor
+
+    cfg = validate(compose(["+mission=hover"]))
+    node = build(cfg.estimator, vehicle=Quadrotor(cfg.vehicle), ship=ship_pose(cfg), period_s=0.005,
+                 camera=Camera.from_config(cfg.camera))
+    rng = np.random.default_rng(6)
+    first = make_fix(rng, 0.0, moving=False)
+    node.on_message("fix", first, 0.0)
+    r_sb = first.R @ node.T_BC.R.T
+    rest = r_sb.T @ np.array([0.0, 0.0, G])  # the specific force of a body at rest in that attitude
+
+    def again(t):  # the same pose later: the vehicle rests, the IMU says so
+        return PoseMeasurement(t, first.p, first.R, first.cov, "test", 0)
+
+    def imu_until(t_end):
+        for k in range(int(round(node.filter.t / 0.005)) + 1, int(round(t_end / 0.005)) + 1):
+            node.on_message("imu", ImuSample(k * 0.005, np.zeros(3), rest), k * 0.005)
+
+    node.on_message("imu", ImuSample(0.0, np.zeros(3), rest), 0.0)
+    imu_until(1.0)
+    applied = node.filter.counts()["applied"]
+    node.on_message("fix", again(1.3), 1.0)  # 0.3 s ahead of the filter
+    assert node.filter.counts()["applied"] == applied and node.summary()["held"] == 1
+    imu_until(1.295)
+    assert node.filter.counts()["applied"] == applied  # not yet: the IMU has not reached its capture time
+    imu_until(1.3)
+    assert node.filter.counts()["applied"] == applied + 1
+    node.on_message("fix", again(2.5), 1.3)  # 1.2 s ahead: past the hold, a future fix
+    assert node.summary()["rejected"]["future"] == 1 and node.summary()["held"] == 1

@@ -34,6 +34,9 @@ class DkfEstimatorConfig:
     estimate_gyro_bias: bool = fld(True, "estimate the gyro bias too (15 instead of 12 error states); a VN-100 turn-on bias tilts the estimate otherwise")
     gate_probability: float = fld(0.9999, "chi-square innovation gate on the 6-dof NIS (0 disables)", ge=0, lt=1)
     future_tolerance_s: float = fld(0.01, "fixes stamped later than now + this are rejected", unit="s", ge=0)
+    hold_future_s: float = fld(0.5, "a fix stamped up to this far ahead of the filter's IMU time is held and fused when "
+                                    "the IMU stream reaches it (a real-time flight computer running behind its IMU "
+                                    "stream); further ahead it is rejected as future", unit="s", ge=0)
     reset_gated_fixes: int = fld(5, "reset attitude and position to the fix after this many consecutive gated fixes "
                                     "(as PX4's EKF2 does; 0: never)", ge=0)
     reset_gated_s: float = fld(1.0, "... when they also span at least this much capture time", unit="s", ge=0)

@@ -46,6 +46,8 @@ class DkfEstimator(Node):
         self.filter: DelayedKalmanFilter | None = None
         self.cov_every = max(1, int(round(1.0 / (cfg.cov_rate_hz * period_s)))) if cfg.cov_rate_hz > 0 else 0
         self._pending: list[FixOutcome] = []
+        self._held: list[PoseMeasurement] = []  # fixes ahead of the filter's IMU time, fused when it gets there
+        self.held = 0
         self._events: list[Event] = []
         self.rejected_before_start: Counter = Counter()  # fixes that failed the checks before the filter started
 
@@ -111,6 +113,9 @@ class DkfEstimator(Node):
             if self.filter is not None:
                 for out in self.filter.predict(msg):
                     self._record(out, -1)
+                while self._held and self._held[0].t <= self.filter.t + self.cfg.future_tolerance_s:
+                    fix = self._held.pop(0)
+                    self._record(self.filter.fuse(fix), fix.instance)
             return
         fix: PoseMeasurement = msg
         if self.filter is None:
@@ -121,6 +126,12 @@ class DkfEstimator(Node):
                 self._pending.append(FixOutcome(t_fix, t, "rejected", problem, math.nan, fix.instance))
                 return
             self._start(fix, t)
+            return
+        ahead = _time_of(fix) - self.filter.t
+        if self.cfg.future_tolerance_s < ahead <= self.cfg.hold_future_s:  # the filter runs behind: hold it
+            self._held.append(fix)
+            self._held.sort(key=_time_of)
+            self.held += 1
             return
         self._record(self.filter.fuse(fix), fix.instance)
 
@@ -148,5 +159,14 @@ class DkfEstimator(Node):
         c = self.filter.counts()
         rejected = {k: v + self.rejected_before_start.get(k, 0) for k, v in c["rejected"].items()}
         return {"started": True, "fixes_applied": c["applied"], "rejected": rejected, "mode": self.cfg.mode,
-                "imu_out_of_order": c["imu_out_of_order"], "resets": c["resets"]}
+                "imu_out_of_order": c["imu_out_of_order"], "resets": c["resets"], "held": self.held}
+
+
+def _time_of(fix: PoseMeasurement) -> float:
+    """The fix's capture time, or NaN when it has none a filter could use (then ``fuse`` rejects it)."""
+    try:
+        t = float(fix.t)
+    except (TypeError, ValueError):
+        return math.nan
+    return t
 
