@@ -128,8 +128,9 @@ def stop_when(flight: Flight, control: FlightControl | None = None):
     safety = next(n for n in flight.nodes if isinstance(n, SafetyNode))
 
     def stop(t: float) -> str | None:
-        if flight.mission.complete(t):
-            return "failsafe_landed" if flight.mission.failsafe is not None else "mission_complete"
+        ended = flight.mission.end_reason(t)
+        if ended:
+            return ended
         if safety.stop_reason is not None:
             return safety.stop_reason
         if control is not None and control.abort_requested:

@@ -115,18 +115,22 @@ def validate(cfg: DictConfig):
     return obj
 
 
+def target_of(node: Any):
+    """The class (or factory) an option's ``_target_`` names, imported."""
+    target = getattr(node, "_target_", None)
+    if not target:
+        raise ConfigError(f"{type(node).__name__}: no _target_ to build")
+    module, _, name = target.rpartition(".")
+    try:
+        return getattr(importlib.import_module(module), name)
+    except (ImportError, AttributeError):
+        raise ConfigError(f"_target_: cannot import {target!r}") from None
+
+
 def build(node: Any, **deps):
     """Construct the object an option names: ``_target_(config_object, **deps)``."""
     obj = OmegaConf.to_object(node) if isinstance(node, (DictConfig, ListConfig)) else node
-    target = getattr(obj, "_target_", None)
-    if not target:
-        raise ConfigError(f"{type(obj).__name__}: no _target_ to build")
-    module, _, name = target.rpartition(".")
-    try:
-        factory = getattr(importlib.import_module(module), name)
-    except (ImportError, AttributeError):
-        raise ConfigError(f"_target_: cannot import {target!r}") from None
-    return factory(obj, **deps)
+    return target_of(obj)(obj, **deps)
 
 
 def explain(exc: BaseException) -> str:

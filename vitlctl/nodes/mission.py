@@ -89,3 +89,9 @@ class MissionNode(Node):
 
     def complete(self, t: float) -> bool:
         return t >= self.end_s
+
+    def end_reason(self, t: float) -> str | None:
+        """The stop reason once the (possibly re-planned) mission has ended: a failsafe's landing or the mission's."""
+        if not self.complete(t):
+            return None
+        return "failsafe_landed" if self.failsafe is not None else "mission_complete"

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Protocol
+
 import numpy as np
 
 from vitlctl.config.perception import OraclePerceptionConfig
@@ -100,7 +102,7 @@ class GridPerception(Node):
             bus.publish("fix", fix, delay_s=delay)
 
 
-class FrameEstimator:
+class FrameEstimator(Protocol):
     """What an estimator instance does with one frame: ``estimate(t, instance, p_SC, R_SC, pixels)``.
 
     ``t`` is the capture time, ``p_SC``/``R_SC`` the camera pose the frame was
@@ -111,15 +113,14 @@ class FrameEstimator:
     ``inference_s`` (with its jitter) as the real network would.
     """
 
-    needs_pixels = True
-    emulated = False
+    needs_pixels: bool
+    emulated: bool
 
     def estimate(self, t: float, instance: int, p_sc: np.ndarray, r_sc: np.ndarray,
-                 pixels: np.ndarray | None) -> PoseMeasurement | None:
-        raise NotImplementedError
+                 pixels: np.ndarray | None) -> PoseMeasurement | None: ...
 
 
-class OracleEstimator(FrameEstimator):
+class OracleEstimator:
     """The true camera pose plus the oracle's error model (``oracle_fix``)."""
 
     needs_pixels = False

@@ -14,7 +14,7 @@ import numpy as np
 
 from vitlctl.config import ConfigError
 from vitlctl.messages import PoseMeasurement
-from vitlctl.nodes.perception import FrameEstimator, GridPerception
+from vitlctl.nodes.perception import GridPerception
 from vitlctl.config.perception import TnnmoPerceptionConfig
 from vitlctl.scene.camera import Camera
 
@@ -39,8 +39,11 @@ def estimator_from_config(cfg: TnnmoPerceptionConfig, camera: Camera):
         raise ConfigError(f"perception.checkpoint: {exc}") from None
 
 
-class TnnmoFrameEstimator(FrameEstimator):
-    """``TnnmoEstimator`` on the frame's pixels (the pose it was rendered from is never read)."""
+class TnnmoFrameEstimator:
+    """``TnnmoEstimator`` on the frame's pixels (the pose it was rendered from is never read): a ``FrameEstimator``."""
+
+    needs_pixels = True
+    emulated = False
 
     def __init__(self, estimator):
         self.estimator = estimator

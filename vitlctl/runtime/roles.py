@@ -31,7 +31,8 @@ def _role_nodes(spec: ProcessSpec, role: str):
 
     cfg = spec.config
     graph = load_graph(cfg.run.pipeline)
-    _vehicle, traj, built = build_nodes(cfg, graph, cfg.runtime.dt_s, role_nodes(graph, role, exclude=("perception",)))
+    _vehicle, _trajectory, built = build_nodes(cfg, graph, cfg.runtime.dt_s,
+                                               role_nodes(graph, role, exclude=("perception",)))
     role_of = {n.name: n.role for n in graph.nodes}
     by_endpoint: dict[tuple[str, ...], set[str]] = {}
     for topic, writers in inputs(graph, built).items():
@@ -41,7 +42,7 @@ def _role_nodes(spec: ProcessSpec, role: str):
             else:
                 eps = (spec.endpoints[ROLE_PROCESS[role_of[w]]],)
             by_endpoint.setdefault(eps, set()).add(topic)
-    return traj, built, by_endpoint
+    return built, by_endpoint
 
 
 def _summaries(nodes) -> dict:
@@ -63,7 +64,7 @@ def run_plant(spec: ProcessSpec) -> None:
     ctx, pub, control, keys = _child_setup(spec)
     cfg = spec.config
     rt = cfg.runtime
-    _traj, built, by_endpoint = _role_nodes(spec, "plant")
+    built, by_endpoint = _role_nodes(spec, "plant")
     nodes = list(built.values())
     schedule = ticks_per_period(nodes, rt.dt_s)
     subs = _subscribers(ctx, by_endpoint, keys)
@@ -216,17 +217,15 @@ def make_instance_estimator(cfg, instance: int):
     builds the per-frame estimator; an emulated one (``perception=oracle``) is
     held for the option's inference time, as the network would hold the instance.
     """
-    import importlib
     import sys
 
+    from vitlctl.config import target_of
     from vitlctl.scene.camera import Camera
     from vitlctl.seeding import component_rng
 
     pc = cfg.perception
-    module, _, name = pc._target_.rpartition(".")
-    node_cls = getattr(importlib.import_module(module), name)
     rng = component_rng(cfg.seed, f"perception-instance-{instance}")
-    est = node_cls.make_estimator(pc, Camera.from_config(cfg.camera), rng)
+    est = target_of(pc).make_estimator(pc, Camera.from_config(cfg.camera), rng)
     if "torch" in sys.modules:  # a learned estimator: each instance gets the runtime's intra-op threads
         sys.modules["torch"].set_num_threads(cfg.runtime.torch_threads)
 
@@ -250,7 +249,7 @@ def run_fc(spec: ProcessSpec) -> None:
     ctx, pub, control, keys = _child_setup(spec)
     cfg = spec.config
     rt = cfg.runtime
-    _traj, built, by_endpoint = _role_nodes(spec, "onboard")
+    built, by_endpoint = _role_nodes(spec, "onboard")
     nodes = list(built.values())
     if "mission" not in built:
         raise RuntimeError("fc: the graph puts the mission on another role; the flight computer owns the mission")
@@ -281,18 +280,18 @@ def run_fc(spec: ProcessSpec) -> None:
             else:
                 bus.now = msg.t
                 bus.deliver_local("imu", msg)
-                for n, every in schedule:  # the IMU sample is the tick: k = its index on the 200 Hz grid
-                    if round(msg.t / rt.dt_s) % every == 0:
+                k = round(msg.t / rt.dt_s)  # the IMU sample is the tick: k = its index on the 200 Hz grid
+                for n, every in schedule:
+                    if k % every == 0:
                         n.tick(msg.t, bus)
                 samples += 1
                 if clock.now() - msg.t > 2 * rt.dt_s:  # the command left more than a period after it was due
                     misses += 1
-                if not finished and mission.complete(msg.t):
+                ended = None if finished else mission.end_reason(msg.t)
+                if ended:
                     finished = True
-                    if mission.failsafe is not None:
-                        pub.send("events", Event(msg.t, "failsafe_landed", mission.failsafe.detail))
-                    else:
-                        pub.send("events", Event(msg.t, "mission_complete", "the mission's last phase ended"))
+                    detail = mission.failsafe.detail if mission.failsafe is not None else "the mission's last phase ended"
+                    pub.send("events", Event(msg.t, ended, detail))
         now = clock.now()
         if now >= next_status:
             next_status = now + 1.0 / rt.status_rate_hz
