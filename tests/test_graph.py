@@ -148,3 +148,91 @@ def test_no_import_cycles_in_the_package():
     assert {t for m in config for t in edges[m]} <= config | {"vitlctl.plugins"}
     # the check can fail: a cycle added to the graph is found
     assert _cycles({**edges, "vitlctl.config": edges["vitlctl.config"] | {"vitlctl.pipeline"}})
+
+
+def _graph_copy(tmp_path, edit, name="edited.yaml"):
+    from pathlib import Path
+
+    import yaml
+
+    raw = yaml.safe_load((Path(__file__).resolve().parents[1] / "pipelines" / "vitl.yaml").read_text())
+    edit(raw)
+    path = tmp_path / name
+    path.write_text(yaml.safe_dump(raw))
+    return str(path)
+
+
+def test_the_graphs_roles_are_the_real_time_processes(tmp_path):
+    """The processes come from the graph: one per role, ``count`` of them where it names a config key, each on the
+    port after the supervisor's in graph order and on its machine's host; change a role and they change."""
+    from vitlctl.config import ConfigError
+    from vitlctl.graph import load_graph, processes
+    from vitlctl.runtime.wall import endpoints
+
+    typed = validate(compose(["runtime=realtime", "scheduling.instances=3", "runtime.base_port=7000",
+                              "runtime.onboard_host=198.18.0.2", "runtime.curve.secret_file=/k",
+                              "runtime.curve.server_public_file=/p"]))
+    procs = processes(load_graph("vitl"), typed)
+    assert [p.name for p in procs] == ["plant", "ground", "instance-0", "instance-1", "instance-2", "fc", "recorder"]
+    assert [p.role.runs for p in procs] == ["nodes", "ground", "instance", "instance", "instance", "nodes", "recorder"]
+    eps = endpoints(typed.runtime, procs)
+    assert eps["supervisor"] == "tcp://127.0.0.1:7000" and eps["plant"] == "tcp://127.0.0.1:7001"
+    assert eps["instance-2"] == "tcp://198.18.0.2:7005" and eps["fc"] == "tcp://198.18.0.2:7006"
+
+    def two_flight_computers(raw):  # the onboard role split: the estimator on a process of its own
+        raw["roles"]["filter"] = dict(raw["roles"]["onboard"], process="filter")
+        next(n for n in raw["nodes"] if n["name"] == "estimator")["role"] = "filter"
+
+    edited = load_graph(_graph_copy(tmp_path, two_flight_computers))
+    assert "filter" in [p.name for p in processes(edited, typed)]
+    for edit, needle in (
+        (lambda raw: raw["roles"].pop("recorder"), "exactly one recorder process"),
+        (lambda raw: raw["roles"]["instance"].update(count="scheduling.nothing"), "names no config value"),
+        (lambda raw: raw["roles"]["plant"].update(runs="dance"), "runs 'dance'"),
+        (lambda raw: raw["roles"]["plant"].update(colour="red"), "malformed entry"),
+    ):
+        with pytest.raises(ConfigError) as exc:
+            processes(load_graph(_graph_copy(tmp_path, edit)), typed)
+        assert needle in str(exc.value) and "\n" not in str(exc.value), str(exc.value)
+
+
+def test_a_plugins_node_is_built_from_its_option_and_needs_it():
+    """``+nodes=imu_watch`` (the mock plugin's, through its entry point) builds the node a graph places with
+    ``built_from: nodes.imu_watch``; a graph that places it without the option is a one-line error."""
+    from vitlctl.config import ConfigError
+    from vitlctl.graph import GraphNode, build_nodes, load_graph
+    from vitlctl.plugins import discover
+
+    assert "mock" in discover()
+    graph = load_graph("vitl")
+    graph = type(graph)(graph.name, graph.roles, graph.topics,
+                        graph.nodes + (GraphNode("imu_watch", "onboard", "nodes.imu_watch", ("events",)),))
+    typed = validate(compose(["+nodes=imu_watch", "nodes.imu_watch.max_gap_s=0.01"]))
+    _v, _t, built = build_nodes(typed, graph, 0.005, ["imu_watch"])
+    assert type(built["imu_watch"]).__name__ == "ImuWatch" and built["imu_watch"].cfg.max_gap_s == 0.01
+    with pytest.raises(ConfigError, match=r"add its option: \+nodes=imu_watch"):
+        build_nodes(validate(compose([])), graph, 0.005, ["imu_watch"])
+
+
+def test_imu_watch_counts_the_gaps_known_answer():
+    from vitlctl_mock.config import ImuWatchConfig
+    from vitlctl_mock.nodes import ImuWatch
+
+    class Bus:
+        def __init__(self):
+            self.sent = []
+
+        def publish(self, topic, msg, delay_s=0.0):
+            self.sent.append((topic, msg))
+
+    class Sample:
+        def __init__(self, t):
+            self.t = t
+
+    w, bus = ImuWatch(ImuWatchConfig(max_gap_s=0.02)), Bus()
+    for t in [0.005 * k for k in range(10)] + [0.1, 0.105]:  # one 55 ms hole after 45 ms
+        w.on_message("imu", Sample(t), t)
+    w.tick(0.105, bus)
+    assert w.summary()["samples"] == 12 and w.summary()["gaps"] == 1
+    assert w.summary()["max_gap_s"] == pytest.approx(0.055)
+    assert [(t, m.kind) for t, m in bus.sent] == [("events", "imu_gap")] and "55.0 ms" in bus.sent[0][1].detail

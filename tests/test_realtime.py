@@ -417,16 +417,33 @@ def test_the_graph_decides_which_process_runs_a_node(tmp_path):
     assert status["safety"]["stopped"]
 
 
-def test_both_runtimes_fly_the_same_hover_alike(tmp_path):
+def test_both_runtimes_fly_the_same_hover_alike_with_a_plugins_node_in_a_role_of_its_own(tmp_path):
     """The same configuration in simulated time and as processes: the same stop reason, estimation and control
-    MAE within 20 % or 1 cm, and the same number of fixes within what real time dropped."""
+    MAE within 20 % or 1 cm, and the same number of fixes within what real time dropped.  Its graph adds a role
+    (``monitor``) running the mock plugin's ``imu_watch`` node (``+nodes=imu_watch``, from its entry point): real
+    time starts a process for it and both runtimes run the node, with no runtime code changed."""
+    from pathlib import Path
+
+    import yaml
+
     from vitlctl.pipeline import run_flight
 
-    common = ["perception=oracle", "+mission=hover", "mission.hover_s=4", "perception.inference_s=0.2"]
+    raw = yaml.safe_load((Path(__file__).resolve().parents[1] / "pipelines" / "vitl.yaml").read_text())
+    raw["roles"]["monitor"] = {"about": "a plugin's watch", "process": "monitor", "runs": "nodes",
+                               "ticked_by": "clock", "machine": "ground"}
+    raw["nodes"].append({"name": "imu_watch", "role": "monitor", "built_from": "nodes.imu_watch", "writes": ["events"]})
+    graph = tmp_path / "with_a_monitor.yaml"
+    graph.write_text(yaml.safe_dump(raw))
+    common = ["perception=oracle", "+mission=hover", "mission.hover_s=4", "perception.inference_s=0.2",
+              f"run.pipeline={graph}", "+nodes=imu_watch"]
     sim = run_flight(compose(common + ["run.record=false"]), tmp_path / "sim").metrics
     rt = run_flight(compose(common + ["runtime=realtime", "runtime.show_status=false",
                                       f"runtime.base_port={free_base_port()}"]), tmp_path / "rt").metrics
     assert sim["stop_reason"] == rt["stop_reason"] == "mission_complete"
+    w_sim, w_rt = sim["nodes"]["imu_watch"], rt["nodes"]["imu_watch"]
+    for w, m in ((w_sim, sim), (w_rt, rt)):  # every 200 Hz sample, none missing, in both runtimes
+        assert abs(w["samples"] - 200 * m["duration_s"]) <= 0.02 * 200 * m["duration_s"] and w["gaps"] == 0, w
+    assert "monitor" in json.loads((tmp_path / "rt" / "metrics.json").read_text())["processes"]
     for part in ("estimation", "control"):
         for q in ("position", "velocity"):
             a, b = sim[part][q]["mae"], rt[part][q]["mae"]

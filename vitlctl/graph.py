@@ -30,18 +30,46 @@ PIPELINES_DIR = Path(__file__).resolve().parents[1] / "pipelines"
 SAFETY_PERIOD_S = 0.1  # the safety checks' rate: 10 Hz
 
 
+RUNS = ("nodes", "ground", "instance", "recorder")  # what a real-time process of a role runs
+TICKED_BY = ("clock", "imu")  # a node process's tick: the 5 ms wall clock, or each IMU sample it receives
+MACHINES = ("ground", "onboard")  # the host a process binds on: runtime.ground_host / runtime.onboard_host
+
+
 @dataclass(frozen=True)
 class GraphNode:
     name: str
     role: str
     built_from: str
     writes: tuple[str, ...] = ()  # the topics it may publish: what other roles subscribe to it for
+    runs_as: tuple[str, ...] = ()  # real time: the roles whose processes do this node's work (perception)
+
+
+@dataclass(frozen=True)
+class Role:
+    """A role of the graph, and the real-time processes that run it."""
+
+    name: str
+    about: str
+    process: str  # the process's name; of several (count), "<process>-<k>"
+    runs: str  # one of RUNS: the role's nodes, or the ground's renderer, an estimator instance, the recorder
+    machine: str = "ground"  # one of MACHINES
+    ticked_by: str = "clock"  # runs=nodes: one of TICKED_BY
+    count: str = ""  # a config key whose value is the number of processes (scheduling.instances); "": one
+
+
+@dataclass(frozen=True)
+class Process:
+    """One real-time process: which role it runs and, of several, which one it is."""
+
+    name: str
+    role: Role
+    instance: int = -1
 
 
 @dataclass(frozen=True)
 class Graph:
     name: str
-    roles: dict[str, str]
+    roles: dict[str, Role]
     topics: dict[str, str]
     nodes: tuple[GraphNode, ...]
 
@@ -52,11 +80,24 @@ def load_graph(name: str = "vitl") -> Graph:
     if not path.is_file():
         raise ConfigError(f"run.pipeline: {name!r}: no file {path}")
     raw = yaml.safe_load(path.read_text())
-    nodes = tuple(GraphNode(n["name"], n["role"], n["built_from"], tuple(n.get("writes", ()))) for n in raw["nodes"])
-    graph = Graph(raw["name"], dict(raw["roles"]), dict(raw["topics"]), nodes)
+    try:
+        nodes = tuple(GraphNode(n["name"], n["role"], n["built_from"], tuple(n.get("writes", ())),
+                                tuple(n.get("runs_as", ()))) for n in raw["nodes"])
+        roles = {r: Role(r, **spec) for r, spec in raw["roles"].items()}
+    except (KeyError, TypeError) as exc:
+        raise ConfigError(f"pipeline {name}: malformed entry ({type(exc).__name__}: {exc}) in {path}") from None
+    graph = Graph(raw["name"], roles, dict(raw["topics"]), nodes)
+    for r in roles.values():
+        for what, value, allowed in (("runs", r.runs, RUNS), ("ticked_by", r.ticked_by, TICKED_BY),
+                                     ("machine", r.machine, MACHINES)):
+            if value not in allowed:
+                raise ConfigError(f"pipeline {name}: role {r.name!r} has {what} {value!r}; one of {', '.join(allowed)}")
+    if len({r.process for r in roles.values()}) != len(roles):
+        raise ConfigError(f"pipeline {name}: two roles name the same process")
     for n in graph.nodes:
-        if n.role not in graph.roles:
-            raise ConfigError(f"pipeline {name}: node {n.name!r} has unknown role {n.role!r}")
+        for role in (n.role, *n.runs_as):
+            if role not in graph.roles:
+                raise ConfigError(f"pipeline {name}: node {n.name!r} has unknown role {role!r}")
     for topic, type_name in graph.topics.items():
         if type_name not in messages.MESSAGE_TYPES:
             raise ConfigError(f"pipeline {name}: topic {topic!r} has unknown message type {type_name!r}")
@@ -130,15 +171,62 @@ def build_nodes(cfg: VitlConfig, graph: Graph, dt_s: float, names: list[str] | N
             built[n.name] = hardware[n.name]
         elif n.built_from in makers:
             built[n.name] = makers[n.built_from]()
+        elif n.built_from.startswith("nodes."):  # an added node (a plugin's): its option is cfg.nodes[<key>]
+            key = n.built_from.removeprefix("nodes.")
+            if key not in cfg.nodes:
+                raise ConfigError(f"pipeline {graph.name}: node {n.name!r} is built from {n.built_from}, which the "
+                                  f"config does not have (add its option: +nodes={key})")
+            built[n.name] = build(cfg.nodes[key], dt_s=dt_s, vehicle=vehicle, ship=ship, camera=camera,
+                                  rng=component_rng(cfg.seed, n.name))
         else:
             raise ConfigError(f"pipeline {graph.name}: node {n.name!r} is built from {n.built_from!r}, which is no "
-                              f"group of nodes (one of hardware, {', '.join(makers)})")
+                              f"group of nodes (one of hardware, {', '.join(makers)}, nodes.<name>)")
     return vehicle, trajectory, built
 
 
-def role_nodes(graph: Graph, role: str, exclude: tuple[str, ...] = ()) -> list[str]:
-    """Names of the nodes of ``role``, in graph order."""
-    return [n.name for n in graph.nodes if n.role == role and n.name not in exclude]
+def role_nodes(graph: Graph, role: str) -> list[str]:
+    """Names of the nodes a real-time process of ``role`` runs, in graph order (a node that ``runs_as`` other
+    roles is theirs: the perception node's work is the ground's and the instances')."""
+    return [n.name for n in graph.nodes if n.role == role and not n.runs_as]
+
+
+def _config_value(cfg, key: str):
+    obj = cfg
+    for part in key.split("."):
+        if not hasattr(obj, part):
+            raise ConfigError(f"pipeline: count {key!r} names no config value")
+        obj = getattr(obj, part)
+    if isinstance(obj, bool) or not isinstance(obj, int) or obj < 0:
+        raise ConfigError(f"pipeline: count {key!r} is {obj!r}, not a number of processes")
+    return obj
+
+
+def processes(graph: Graph, cfg: VitlConfig) -> list[Process]:
+    """The real-time processes the graph names for this config, in graph order (a role with a ``count``
+    gives that many: ``instance-0``, ``instance-1``, ...).  A flight needs one ground, one recorder and
+    a process that runs the mission."""
+    out: list[Process] = []
+    for r in graph.roles.values():
+        if r.count:
+            out += [Process(f"{r.process}-{k}", r, k) for k in range(_config_value(cfg, r.count))]
+        else:
+            out.append(Process(r.process, r))
+    for runs in ("ground", "recorder"):
+        if sum(p.role.runs == runs for p in out) != 1:
+            raise ConfigError(f"pipeline {graph.name}: real time needs exactly one {runs} process "
+                              f"(a role with runs: {runs}); it has {sum(p.role.runs == runs for p in out)}")
+    mission = [n for n in graph.nodes if n.built_from == "mission"]
+    if mission and graph.roles[mission[0].role].runs != "nodes":
+        raise ConfigError(f"pipeline {graph.name}: the mission's role {mission[0].role!r} runs no nodes")
+    return out
+
+
+def writers(graph: Graph, procs: list[Process], node: str) -> list[str]:
+    """The processes that publish what graph node ``node`` writes (a node that ``runs_as`` other roles: the
+    processes of the last of them, the ones that produce its output)."""
+    n = next(g for g in graph.nodes if g.name == node)
+    role = n.runs_as[-1] if n.runs_as else n.role
+    return [p.name for p in procs if p.role.name == role]
 
 
 def inputs(graph: Graph, here: dict[str, Node]) -> dict[str, list[str]]:

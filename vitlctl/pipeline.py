@@ -173,6 +173,19 @@ def evaluate_topics(topics: dict[str, dict], dt_s: float, estimator_summary: dic
     return metrics, evaluated_s, series
 
 
+SUMMARIES_ELSEWHERE = ("estimator", "perception")  # in metrics as consistency and timing
+
+
+def add_node_summaries(metrics: dict, summaries: dict[str, dict]) -> None:
+    """Each node's ``summary()`` into ``metrics`` (both runtimes): the failsafe's and the safety node's under
+    their names, any other node's (a plugin's too) under ``nodes.<name>``."""
+    for name, summary in summaries.items():
+        if name in ("failsafe", "safety"):
+            metrics[name] = summary
+        elif name not in SUMMARIES_ELSEWHERE:
+            metrics.setdefault("nodes", {})[name] = summary
+
+
 def run_flight(cfg: DictConfig, out_dir: Path, record: bool | None = None, extra_taps: tuple = (),
                control: FlightControl | None = None) -> FlightResult:
     """Validate, build, fly and evaluate; writes config.yaml, flight.mcap, metrics.json into ``out_dir``."""
@@ -206,9 +219,7 @@ def run_flight(cfg: DictConfig, out_dir: Path, record: bool | None = None, extra
     perception = summaries.get("perception")
     if perception:
         metrics["timing"] = perception
-    for name in ("failsafe", "safety"):
-        if name in summaries:
-            metrics[name] = summaries[name]
+    add_node_summaries(metrics, summaries)
     metrics.update(
         {
             "duration_s": outcome.t_end,
@@ -231,12 +242,13 @@ def run_flight_realtime(typed: VitlConfig, out_dir: Path, kill_instance_at: tupl
     """
     from rich.console import Console
 
+    from vitlctl.graph import load_graph, processes
     from vitlctl.records import read_topics
     from vitlctl.runtime.supervisor import Supervisor
     from vitlctl.runtime.wall import ports_in_use
 
     build_flight(typed)  # every config error surfaces here, before a process starts
-    busy = ports_in_use(typed.runtime, typed.scheduling.instances)
+    busy = ports_in_use(typed.runtime, processes(load_graph(typed.run.pipeline), typed))
     if busy:
         raise ConfigError(f"runtime.base_port: port{'s' if len(busy) > 1 else ''} {', '.join(busy)} already in use (another real-time run?); "
                           f"pick another base, e.g. runtime.base_port={typed.runtime.base_port + 100}")
@@ -250,13 +262,13 @@ def run_flight_realtime(typed: VitlConfig, out_dir: Path, kill_instance_at: tupl
         from vitlctl.records.mcap_log import RecordingError
 
         raise RecordingError(f"{out_dir / 'flight.mcap'}: the real-time flight logged no {', '.join(missing)}")
-    fc = info["status"].get("fc", {})
-    nodes = {k: v for role in ("plant", "fc") for k, v in info["status"].get(role, {}).items() if isinstance(v, dict)}
+    runs = info["processes"]  # process name -> what it runs (graph roles)
+    status = {name: info["status"].get(name, {}) for name in runs}
+    node_procs = [v for name, v in status.items() if runs[name] == "nodes"]
+    nodes = {k: v for st in node_procs for k, v in st.items() if isinstance(v, dict)}  # each node's summary
     metrics, evaluated_s, _ = evaluate_topics(topics, typed.runtime.dt_s, nodes.get("estimator", {}))
-    for name in ("failsafe", "safety"):  # wherever the graph ran them
-        if name in nodes:
-            metrics[name] = nodes[name]
-    timing = {"deadline_misses_200hz": fc.get("deadline_misses_200hz", 0)}
+    add_node_summaries(metrics, nodes)  # wherever the graph ran them
+    timing = {"deadline_misses_200hz": sum(int(st.get("deadline_misses_200hz", 0)) for st in node_procs)}
     if "fix" in topics:
         fx = topics["fix"]
         arrivals = np.sort(fx["t_arrival"])
@@ -267,10 +279,10 @@ def run_flight_realtime(typed: VitlConfig, out_dir: Path, kill_instance_at: tupl
             "delay_p50_s": float(np.percentile(delay, 50)),
             "delay_p95_s": float(np.percentile(delay, 95)),
         })
-    inst = {k: v for k, v in info["status"].items() if k.startswith("instance-")}
+    inst = {k: v for k, v in status.items() if runs[k] == "instance"}
     timing["dropped"] = int(sum(v.get("dropped", 0) for v in inst.values()))
     timing["no_fix"] = int(sum(v.get("no_fix", 0) for v in inst.values()))
-    ground = info["status"].get("ground", {})
+    ground = next(v for k, v in status.items() if runs[k] == "ground")
     timing["link_lost"] = int(ground.get("link_lost", 0))
     timing["frames_rendered"] = int(ground.get("rendered", 0))
     timing["frames_skipped"] = int(ground.get("skipped", 0))
@@ -282,6 +294,7 @@ def run_flight_realtime(typed: VitlConfig, out_dir: Path, kill_instance_at: tupl
         "stop_reason": info["stop_reason"],
         "evaluated_s": evaluated_s,
         "restarts": info["restarts"],
+        "processes": info["processes"],
         "events": [list(e) for e in info["events"]],
     })
     (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))

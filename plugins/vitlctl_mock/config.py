@@ -51,6 +51,18 @@ class MockHardwareConfig:
     vicon: ViconConfig = field(default_factory=ViconConfig)
 
 
+@dataclass
+class ImuWatchConfig:
+    """A watch on the IMU stream: counts the samples and the gaps between them (``+nodes=imu_watch``; place it in a
+    graph with ``built_from: nodes.imu_watch``)."""
+
+    _target_: str = "vitlctl_mock.nodes.ImuWatch"
+    max_gap_s: float = fld(0.02, "a gap between two samples' stamps longer than this is counted and reported as an "
+                                 "imu_gap event", unit="s", gt=0)
+    period_s: float = fld(0.1, "how often it looks at what it has counted", unit="s", gt=0)
+
+
 def register(cs) -> None:
-    """Entry point: adds the ``hardware=mock`` option."""
+    """Entry point: adds the ``hardware=mock`` option and the ``imu_watch`` node (``+nodes=imu_watch``)."""
     cs.store(group="hardware", name="mock", node=MockHardwareConfig)
+    cs.store(group="nodes", name="imu_watch", node=ImuWatchConfig, package="nodes.imu_watch")

@@ -62,6 +62,8 @@ class VitlConfig:
     gui: bool = fld(False, "open the web GUI (viser) beside the flight (a simulated one is paced to the wall clock "
                            "unless runtime.pace is set; a real-time one is watched over its ZeroMQ stream)")
     viewer: ViewerConfig = field(default_factory=ViewerConfig)
+    nodes: dict[str, Any] = field(default_factory=dict)  # nodes an option adds (a plugin's: +nodes=<name>), by name;
+    # a graph places each one (built_from: nodes.<name>)
 
 
 # Schemas that YAML options extend, by group (the built-in ones; plugins add theirs to the ConfigStore).

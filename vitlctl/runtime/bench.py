@@ -9,8 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
-from vitlctl.runtime.supervisor import Supervised, Supervisor
-from vitlctl.runtime.wall import ProcessSpec, _Clock, _keys
+from vitlctl.runtime.supervisor import Supervisor
+from vitlctl.runtime.wall import SUPERVISOR, _Clock, _keys
 
 
 class _Stream:
@@ -27,20 +27,14 @@ class _Stream:
 
         from vitlctl.transport import Publisher, Subscriber
 
-        sup, cfg, n = self.sup, self.cfg, self.n
-        names = ["ground"] + [f"instance-{k}" for k in range(n)] + (["plant", "fc"] if self.with_fc else [])
-        mk = lambda role, inst=-1: ProcessSpec(role, cfg, sup.eps, -1.0, inst, str(sup.run_dir))  # noqa: E731
-        sup.children = {"ground": Supervised("ground", "run_ground", mk("ground-scripted"))}
-        for k in range(n):
-            sup.children[f"instance-{k}"] = Supervised(f"instance-{k}", "run_instance", mk("instance", k))
-        if self.with_fc:
-            sup.children["plant"] = Supervised("plant", "run_plant", mk("plant"))
-            sup.children["fc"] = Supervised("fc", "run_fc", mk("fc"))
+        sup, cfg = self.sup, self.cfg
+        runs = ("ground", "instance", "nodes") if self.with_fc else ("ground", "instance")
+        sup.children = {p.name: sup.supervised(p, scripted=True) for p in sup.procs if p.role.runs in runs}
         self.ctx = zmq.Context()
         keys = _keys(cfg.runtime)
-        self.ctl = Publisher(self.ctx, sup.eps["supervisor"], keys)
-        self.status = Subscriber(self.ctx, [sup.eps[x] for x in names], ["status."], keys)
-        self.fixes = Subscriber(self.ctx, [sup.eps[f"instance-{k}"] for k in range(n)], ["fix"], keys)
+        self.ctl = Publisher(self.ctx, sup.eps[SUPERVISOR], keys)
+        self.status = Subscriber(self.ctx, [sup.eps[x] for x in sup.children], ["status."], keys)
+        self.fixes = Subscriber(self.ctx, [sup.eps[x] for x in sup.instances], ["fix"], keys)
         time.sleep(0.2)
         for c in sup.children.values():
             sup._start(c)
@@ -112,7 +106,7 @@ def bench_inference(typed_cfg, instances: list[int], duration_s: float, run_dir:
                 status = dict(st.sup.status)
             arr = np.asarray(arrivals)
             delay = arr - np.asarray(caps) if arr.size else np.zeros(0)
-            inst = [status.get(f"instance-{k}", {}) for k in range(n)]
+            inst = [status.get(name, {}) for name in st.sup.instances]
             rows.append({
                 "instances": n,
                 "with_fc": with_fc,
@@ -123,7 +117,7 @@ def bench_inference(typed_cfg, instances: list[int], duration_s: float, run_dir:
                 "service_ms_mean": float(np.mean([i.get("service_ms", np.nan) for i in inst])),
                 "fixes": int(arr.size),
                 "dropped_frames": int(sum(i.get("dropped", 0) for i in inst)),
-                "fc_deadline_misses": int(status.get("fc", {}).get("deadline_misses_200hz", 0)) if with_fc else 0,
+                "fc_deadline_misses": sum(int(v.get("deadline_misses_200hz", 0)) for v in status.values()),
             })
     return {"rows": rows, "duration_s": duration_s, "commanded_rate_hz": float(typed_cfg.scheduling.rate_hz)}
 
@@ -152,7 +146,7 @@ def soak(typed_cfg, duration_s: float, window_s: float, run_dir: Path, progress=
                     st.poll_status()
                     arr = np.asarray(arrivals)
                     d = arr - np.asarray(caps) if arr.size else np.zeros(0)
-                    inst = [st.sup.status.get(f"instance-{k}", {}) for k in range(st.n)]
+                    inst = [st.sup.status.get(name, {}) for name in st.sup.instances]
                     windows.append({
                         "t_end_s": now,
                         "frequency_hz": float(arr.size / (now - w_start)),

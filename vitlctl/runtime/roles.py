@@ -1,7 +1,8 @@
-"""The real-time processes, one function per role: plant, ground, estimator instance, flight computer, recorder.
+"""The real-time processes, one function per kind of role (``runs:`` in the graph): a role's nodes, the ground's
+renderer, an estimator instance, the recorder.
 
-The plant and the flight computer run the nodes the flight graph gives their role
-(``vitlctl.graph``), subscribed to exactly the topics that cross roles.
+A node process (the plant, the flight computer) runs the nodes the flight graph
+gives its role (``vitlctl.graph``), subscribed to exactly the topics that cross roles.
 """
 
 from __future__ import annotations
@@ -13,7 +14,6 @@ from typing import Any
 import numpy as np
 
 from vitlctl.runtime.wall import (
-    ROLE_PROCESS,
     ProcessSpec,
     WallBus,
     _child_setup,
@@ -24,25 +24,47 @@ from vitlctl.runtime.wall import (
 )
 
 
-def _role_nodes(spec: ProcessSpec, role: str):
-    """This process's nodes (the graph's ``role``, perception excepted: the ground and the instances run it) and a
-    subscriber per other process for exactly the topics they read that other roles write."""
-    from vitlctl.graph import build_nodes, inputs, load_graph, role_nodes
+def _role_nodes(spec: ProcessSpec):
+    """This process's nodes (its role's in the graph) and a subscriber group per set of other processes, for
+    exactly the topics its nodes read that other roles write."""
+    from vitlctl.graph import build_nodes, inputs, load_graph, processes, role_nodes, writers
 
     cfg = spec.config
     graph = load_graph(cfg.run.pipeline)
-    _vehicle, _trajectory, built = build_nodes(cfg, graph, cfg.runtime.dt_s,
-                                               role_nodes(graph, role, exclude=("perception",)))
-    role_of = {n.name: n.role for n in graph.nodes}
+    procs = processes(graph, cfg)
+    _vehicle, _trajectory, built = build_nodes(cfg, graph, cfg.runtime.dt_s, role_nodes(graph, spec.process.role.name))
     by_endpoint: dict[tuple[str, ...], set[str]] = {}
-    for topic, writers in inputs(graph, built).items():
-        for w in writers:
-            if w == "perception":  # its fixes come from the estimator instances
-                eps = tuple(ep for name, ep in spec.endpoints.items() if name.startswith("instance-"))
-            else:
-                eps = (spec.endpoints[ROLE_PROCESS[role_of[w]]],)
+    for topic, nodes in inputs(graph, built).items():
+        for w in nodes:
+            eps = tuple(spec.endpoints[name] for name in writers(graph, procs, w))
             by_endpoint.setdefault(eps, set()).add(topic)
     return built, by_endpoint
+
+
+def _graph_processes(spec: ProcessSpec):
+    from vitlctl.graph import load_graph, processes
+
+    graph = load_graph(spec.config.run.pipeline)
+    return graph, processes(graph, spec.config)
+
+
+def _writer_endpoints(spec: ProcessSpec, topic: str) -> list[str]:
+    """The endpoints of the processes whose nodes write ``topic``."""
+    from vitlctl.graph import writers
+
+    graph, procs = _graph_processes(spec)
+    names = {w for g in graph.nodes if topic in g.writes and not g.runs_as for w in writers(graph, procs, g.name)}
+    if not names:
+        raise RuntimeError(f"{spec.name}: no process of the graph writes {topic!r}")
+    return [spec.endpoints[n] for n in sorted(names)]
+
+
+def _ground_process(spec: ProcessSpec) -> str:
+    _graph, procs = _graph_processes(spec)
+    return next(p.name for p in procs if p.role.runs == "ground")
+
+
+RUNNERS = {"nodes": "run_nodes", "ground": "run_ground", "instance": "run_instance", "recorder": "run_recorder"}
 
 
 def _summaries(nodes) -> dict:
@@ -57,39 +79,95 @@ def _subscribers(ctx, by_endpoint, keys) -> list[tuple[frozenset, Any]]:
     return [(frozenset(topics), Subscriber(ctx, list(eps), sorted(topics), keys)) for eps, topics in by_endpoint.items()]
 
 
-def run_plant(spec: ProcessSpec) -> None:
-    """The graph's plant-role nodes (the hardware plugin's) on 200 Hz wall-clock ticks; commands from the fc."""
+def run_nodes(spec: ProcessSpec) -> None:
+    """The graph's nodes of this process's role, ticked on the 5 ms grid: by the wall clock (``ticked_by:
+    clock``, the plant) or by each IMU sample that arrives (``ticked_by: imu``, the flight computer, whose
+    cycle the IMU clocks, as on the vehicle).  The process that runs the mission also ends the flight when the
+    mission's last phase ends and takes the operator's Land."""
+    from vitlctl.messages import Event
     from vitlctl.nodes.base import ticks_per_period
+    from vitlctl.nodes.mission import MissionNode
 
     ctx, pub, control, keys = _child_setup(spec)
     cfg = spec.config
     rt = cfg.runtime
-    built, by_endpoint = _role_nodes(spec, "plant")
+    name = spec.name
+    built, by_endpoint = _role_nodes(spec)
     nodes = list(built.values())
     schedule = ticks_per_period(nodes, rt.dt_s)
+    mission = next((n for n in nodes if isinstance(n, MissionNode)), None)
+    by_imu = spec.process.role.ticked_by == "imu"
+    if by_imu and not any("imu" in topics for topics in by_endpoint.values()):  # ticks it though no node reads it
+        by_endpoint.setdefault(tuple(_writer_endpoints(spec, "imu")), set()).add("imu")
     subs = _subscribers(ctx, by_endpoint, keys)
-    clock = _Clock(_wait_for_start(pub, control, "plant"))
+    tick_sub = next((sub for topics, sub in subs if "imu" in topics), None) if by_imu else None
+    others = [sub for _topics, sub in subs if sub is not tick_sub]
+    clock = _Clock(_wait_for_start(pub, control, name))
     bus = WallBus(nodes, pub, clock)
-    k = 0
-    late = 0
-    status_every = max(1, int(round(1.0 / (rt.status_rate_hz * rt.dt_s))))
-    while True:
-        t_tick = k * rt.dt_s
-        clock.sleep_until(t_tick)
-        bus.now = t_tick
-        for _topics, sub in subs:
-            for topic, msg in sub.drain():
-                bus.deliver_local(topic, msg)
-        if clock.now() - t_tick > rt.dt_s:
-            late += 1
+    fix_delays: list[float] = []
+    k = ticks = late = 0
+    finished = False
+    next_status = 0.0
+
+    def tick(t: float, index: int) -> None:
+        nonlocal ticks, finished
+        bus.now = t
         for n, every in schedule:
-            if k % every == 0:
-                n.tick(t_tick, bus)
-        bus.flush_due()
-        k += 1
-        if k % status_every == 0:
-            _status(pub, clock, "plant", {"ticks": k, "late_ticks": late, **_summaries(nodes)})
-            if _stop_requested(control):
+            if index % every == 0:
+                n.tick(t, bus)
+        ticks += 1
+        ended = None if finished or mission is None else mission.end_reason(t)
+        if ended:
+            finished = True
+            detail = mission.failsafe.detail if mission.failsafe is not None else "the mission's last phase ended"
+            pub.send("events", Event(t, ended, detail))
+
+    while True:
+        if not by_imu:
+            clock.sleep_until(k * rt.dt_s)
+        for sub in others:
+            for topic, msg in sub.drain():
+                if topic == "fix":
+                    fix_delays.append(clock.now() - msg.t)  # capture -> arrival at the filter
+                bus.deliver_local(topic, msg)
+        if by_imu:
+            m = tick_sub.recv(timeout_ms=20)
+            if m is not None:
+                topic, msg = m
+                if topic == "imu":
+                    bus.now = msg.t
+                bus.deliver_local(topic, msg)
+                if topic == "imu":
+                    tick(msg.t, round(msg.t / rt.dt_s))  # the sample is the tick: its index on the 5 ms grid
+                    if clock.now() - msg.t > 2 * rt.dt_s:  # the command left more than a period after it was due
+                        late += 1
+        else:
+            if clock.now() - k * rt.dt_s > rt.dt_s:
+                late += 1
+            tick(k * rt.dt_s, k)
+            bus.flush_due()
+            k += 1
+        now = clock.now()
+        if now >= next_status:
+            next_status = now + 1.0 / rt.status_rate_hz
+            vals: dict = {"ticks": ticks, "late_ticks": late}
+            if by_imu:
+                vals.update({"imu_samples": ticks, "deadline_misses_200hz": late})
+            if fix_delays:
+                d = np.asarray(fix_delays)
+                vals.update({"fixes": int(d.size), "delay_mean_s": float(d.mean()),
+                             "delay_p50_s": float(np.percentile(d, 50)), "delay_p95_s": float(np.percentile(d, 95))})
+            if mission is not None:
+                vals["phase"] = mission.phase
+            vals.update(_summaries(nodes))
+            _status(pub, clock, name, vals)
+            stop = False
+            for _topic, cm in control.drain():
+                if cm.kind == "stop":
+                    stop = True
+                elif cm.kind == "land" and mission is not None:  # the operator's Land: finish the move, hover, land
+                    mission.request_land()
+            if stop:
                 break
     ctx.destroy(linger=200)
 
@@ -117,13 +195,13 @@ def run_ground(spec: ProcessSpec) -> None:
     cam = renderer.camera
     sched = GridScheduler(cfg.scheduling.rate_hz, cfg.scheduling.instances, t0=cfg.scheduling.start_s)
     link = LinkEmulator(LinkModel(rt.link.latency_s, rt.link.jitter_s, rt.link.loss), component_rng(cfg.seed, "link"))
-    mocap = Subscriber(ctx, [spec.endpoints["plant"]], ["mocap"], keys)
+    mocap = Subscriber(ctx, _writer_endpoints(spec, "mocap"), ["mocap"], keys)
     rng = component_rng(cfg.seed, "ground-render")
     renderer.render(cam.pose_in_ship(Pose(np.eye(3), np.array([0.0, 0.0, 1.0]))))  # compile and warm up
-    clock = _Clock(_wait_for_start(pub, control, "ground"))
+    clock = _Clock(_wait_for_start(pub, control, spec.name))
     latest = None
     scripted = None
-    if spec.role == "ground-scripted":
+    if spec.scripted:
         # Benchmarks: the camera flies the mission's trajectory (looped) instead of following Vicon.
         from vitlctl.nodes.mission import plan
 
@@ -160,7 +238,7 @@ def run_ground(spec: ProcessSpec) -> None:
         if now >= next_status:
             next_status = now + 1.0 / rt.status_rate_hz
             rs = np.asarray(render_s[-50:]) if render_s else np.zeros(1)
-            _status(pub, clock, "ground", {"rendered": rendered, "skipped": skipped, "link_queue": link.depth,
+            _status(pub, clock, spec.name, {"rendered": rendered, "skipped": skipped, "link_queue": link.depth,
                                            "link_lost": link.lost,
                                            "render_ms": float(rs.mean() * 1e3)})
             if _stop_requested(control):
@@ -181,8 +259,9 @@ def run_instance(spec: ProcessSpec) -> None:
     rt = cfg.runtime
     k = spec.instance
     estimator = make_instance_estimator(cfg, k)
-    images = Subscriber(ctx, [spec.endpoints["ground"]], [f"image.{k}"], keys)
-    clock = _Clock(spec.t0) if spec.t0 > 0 else _Clock(_wait_for_start(pub, control, f"instance-{k}"))
+    grounds = [e for name, e in spec.endpoints.items() if name == _ground_process(spec)]
+    images = Subscriber(ctx, grounds, [f"image.{k}"], keys)
+    clock = _Clock(spec.t0) if spec.t0 > 0 else _Clock(_wait_for_start(pub, control, spec.name))
     done = dropped = nofix = 0
     service: list[float] = []
     next_status = 0.0
@@ -203,7 +282,7 @@ def run_instance(spec: ProcessSpec) -> None:
         if now >= next_status:
             next_status = now + 1.0 / rt.status_rate_hz
             sv = np.asarray(service[-20:]) if service else np.zeros(1)
-            _status(pub, clock, f"instance-{k}", {"fixes": done, "dropped": dropped, "no_fix": nofix,
+            _status(pub, clock, spec.name, {"fixes": done, "dropped": dropped, "no_fix": nofix,
                                                   "service_ms": float(sv.mean() * 1e3)})
             if _stop_requested(control):
                 break
@@ -241,89 +320,16 @@ def make_instance_estimator(cfg, instance: int):
     return estimate
 
 
-def run_fc(spec: ProcessSpec) -> None:
-    """The graph's onboard nodes (mission, estimator, failsafe, controller, safety), ticked by each IMU sample."""
-    from vitlctl.messages import Event
-    from vitlctl.nodes.base import ticks_per_period
-
-    ctx, pub, control, keys = _child_setup(spec)
-    cfg = spec.config
-    rt = cfg.runtime
-    built, by_endpoint = _role_nodes(spec, "onboard")
-    nodes = list(built.values())
-    if "mission" not in built:
-        raise RuntimeError("fc: the graph puts the mission on another role; the flight computer owns the mission")
-    mission = built["mission"]
-    schedule = ticks_per_period(nodes, rt.dt_s)
-    by_endpoint.setdefault((spec.endpoints["plant"],), set()).add("imu")  # ticks it even if no node reads it
-    subs = _subscribers(ctx, by_endpoint, keys)
-    imu_sub = next(sub for topics, sub in subs if "imu" in topics)  # the IMU stream ticks the flight computer
-    others = [sub for topics, sub in subs if "imu" not in topics]
-    clock = _Clock(_wait_for_start(pub, control, "fc"))
-    bus = WallBus(nodes, pub, clock)
-    fix_delays: list[float] = []
-    misses = 0
-    samples = 0
-    next_status = 0.0
-    finished = False
-    while True:
-        for sub in others:
-            for topic, msg in sub.drain():
-                if topic == "fix":
-                    fix_delays.append(clock.now() - msg.t)  # capture -> arrival at the filter
-                bus.deliver_local(topic, msg)
-        m = imu_sub.recv(timeout_ms=20)
-        if m is not None:
-            topic, msg = m
-            if topic != "imu":
-                bus.deliver_local(topic, msg)
-            else:
-                bus.now = msg.t
-                bus.deliver_local("imu", msg)
-                k = round(msg.t / rt.dt_s)  # the IMU sample is the tick: k = its index on the 200 Hz grid
-                for n, every in schedule:
-                    if k % every == 0:
-                        n.tick(msg.t, bus)
-                samples += 1
-                if clock.now() - msg.t > 2 * rt.dt_s:  # the command left more than a period after it was due
-                    misses += 1
-                ended = None if finished else mission.end_reason(msg.t)
-                if ended:
-                    finished = True
-                    detail = mission.failsafe.detail if mission.failsafe is not None else "the mission's last phase ended"
-                    pub.send("events", Event(msg.t, ended, detail))
-        now = clock.now()
-        if now >= next_status:
-            next_status = now + 1.0 / rt.status_rate_hz
-            d = np.asarray(fix_delays) if fix_delays else np.zeros(0)
-            vals = {"imu_samples": samples, "deadline_misses_200hz": misses, "fixes": int(d.size),
-                    "phase": mission.phase}
-            if d.size:
-                vals.update({"delay_mean_s": float(d.mean()), "delay_p50_s": float(np.percentile(d, 50)),
-                             "delay_p95_s": float(np.percentile(d, 95))})
-            vals.update(_summaries(nodes))
-            _status(pub, clock, "fc", vals)
-            stop = False
-            for _topic, cm in control.drain():
-                if cm.kind == "stop":
-                    stop = True
-                elif cm.kind == "land":  # the operator's Land: finish the move, hover, land there
-                    mission.request_land()
-            if stop:
-                break
-    ctx.destroy(linger=200)
-
-
 def run_recorder(spec: ProcessSpec) -> None:
     """Subscribes to every process and logs every message with its arrival time."""
     from vitlctl.records.mcap_log import McapWriterTap
     from vitlctl.transport import Subscriber
 
     ctx, pub, control, keys = _child_setup(spec)
-    eps = [ep for name, ep in spec.endpoints.items() if name != "recorder"]
+    eps = [ep for name, ep in spec.endpoints.items() if name != spec.name]
     sub = Subscriber(ctx, eps, [""], keys, hwm=200000)
     tap = McapWriterTap(Path(spec.run_dir) / "flight.mcap", viz_rate_hz=spec.config.run.viz_rate_hz)
-    t0 = _wait_for_start(pub, control, "recorder")
+    t0 = _wait_for_start(pub, control, spec.name)
     clock = _Clock(t0)
     try:
         while True:

@@ -1,5 +1,5 @@
-"""The real-time supervisor: starts one process per role instance, watches them, restarts a dead
-estimator instance, ends the flight on a stop event, and stops everything cleanly.
+"""The real-time supervisor: starts the processes the flight graph's roles name (``graph.processes``), watches
+them, restarts a dead estimator instance, ends the flight on a stop event, and stops everything cleanly.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from vitlctl.config.runtime import RealtimeRuntimeConfig
-from vitlctl.runtime.wall import ProcessSpec, _Clock, _keys, endpoints
+from vitlctl.runtime.wall import SUPERVISOR, ProcessSpec, _Clock, _keys, endpoints
 
 
 def _exit_on_term(signum, frame):
@@ -42,7 +42,7 @@ def _child_main(target: str, spec: ProcessSpec) -> None:
 
         getattr(roles, target)(spec)
     except Exception:  # noqa: BLE001 - a child's crash is reported by the supervisor, with its traceback in the log
-        path = Path(spec.run_dir) / f"{spec.role}{'' if spec.instance < 0 else '-' + str(spec.instance)}.crash.txt"
+        path = Path(spec.run_dir) / f"{spec.name}.crash.txt"
         path.write_text(traceback.format_exc())
         raise SystemExit(1) from None
 
@@ -111,12 +111,30 @@ class Supervisor:
         self.rt: RealtimeRuntimeConfig = typed_cfg.runtime
         self.run_dir = Path(run_dir)
         self.console = console
-        self.n = int(typed_cfg.scheduling.instances)
-        self.eps = endpoints(self.rt, self.n)
+        from vitlctl.graph import load_graph, processes
+
+        self.procs = processes(load_graph(typed_cfg.run.pipeline), typed_cfg)  # what the graph's roles start
+        self.eps = endpoints(self.rt, self.procs)
         self.ctx_mp = mp.get_context("spawn")
         self.children: dict[str, Supervised] = {}
         self.events: list[tuple[float, str, str]] = []
         self.status: dict[str, dict] = {}
+
+    def supervised(self, p, scripted: bool = False) -> Supervised:
+        """The supervised child that runs graph process ``p``."""
+        from vitlctl.runtime.roles import RUNNERS
+
+        return Supervised(p.name, RUNNERS[p.role.runs], ProcessSpec(p, self.cfg, self.eps, -1.0, str(self.run_dir),
+                                                                    scripted=scripted))
+
+    @property
+    def instances(self) -> list[str]:
+        """The estimator instances' process names, by instance (a dead one is restarted)."""
+        return [p.name for p in self.procs if p.role.runs == "instance"]
+
+    @property
+    def recorder(self) -> str:
+        return next(p.name for p in self.procs if p.role.runs == "recorder")
 
     def _start(self, s: Supervised) -> None:
         s.proc = self.ctx_mp.Process(target=_child_main, args=(s.target, s.spec), name=f"vitlctl-{s.name}", daemon=False)
@@ -136,17 +154,13 @@ class Supervisor:
         from vitlctl.nodes.safety import FLIGHT_ENDS
         from vitlctl.transport import Publisher, Subscriber
 
-        mk = lambda role, inst=-1: ProcessSpec(role, self.cfg, self.eps, -1.0, inst, str(self.run_dir))  # noqa: E731
-        self.children["recorder"] = Supervised("recorder", "run_recorder", mk("recorder"))
-        self.children["plant"] = Supervised("plant", "run_plant", mk("plant"))
-        self.children["ground"] = Supervised("ground", "run_ground", mk("ground"))
-        for k in range(self.n):
-            self.children[f"instance-{k}"] = Supervised(f"instance-{k}", "run_instance", mk("instance", k))
-        self.children["fc"] = Supervised("fc", "run_fc", mk("fc"))
+        for p in self.procs:
+            self.children[p.name] = self.supervised(p)
+        recorder = self.recorder
         ctx = zmq.Context()
         keys = _keys(self.rt)
-        ctl = Publisher(ctx, self.eps["supervisor"], keys)
-        status = Subscriber(ctx, [ep for n, ep in self.eps.items() if n != "supervisor"], ["status.", "events"], keys)
+        ctl = Publisher(ctx, self.eps[SUPERVISOR], keys)
+        status = Subscriber(ctx, [ep for n, ep in self.eps.items() if n != SUPERVISOR], ["status.", "events"], keys)
         time.sleep(0.2)  # let the subscriptions reach the children's publishers
         for s in self.children.values():
             self._start(s)
@@ -154,7 +168,7 @@ class Supervisor:
         for s in self.children.values():
             s.spec.t0 = t0  # a restarted instance joins the running clock
         clock = _Clock(t0)
-        feed = _TapFeed(ctx, [ep for n, ep in self.eps.items() if n != "recorder"], keys,
+        feed = _TapFeed(ctx, [ep for n, ep in self.eps.items() if n != recorder], keys,
                         clock, taps) if taps else None
         reason = "max_duration"
         live = None
@@ -190,19 +204,20 @@ class Supervisor:
                     control.land_requested = False
                     ctl.send("control", Event(now, "land", "operator"))
                 if kill_instance_at is not None and not killed and now >= kill_instance_at[1]:
-                    victim = self.children[f"instance-{kill_instance_at[0]}"]
+                    victim = self.children[self.instances[kill_instance_at[0]]]
                     os.kill(victim.proc.pid, signal.SIGKILL)
                     killed = True
                 for name, s in self.children.items():
                     if s.proc.is_alive():
                         continue
-                    if name.startswith("instance-") and s.restarts < self.rt.max_restarts:
+                    restartable = name in self.instances
+                    if restartable and s.restarts < self.rt.max_restarts:
                         s.restarts += 1
                         detail = f"{name} exited with code {s.proc.exitcode}; restart {s.restarts}"
                         self.events.append((now, "restart", detail))
                         ctl.send("events", Event(now, "restart", detail))
                         self._start(s)
-                    elif not name.startswith("instance-"):
+                    elif not restartable:
                         reason = f"{name}_died"
                         break
                 if reason.endswith("_died"):
@@ -224,7 +239,8 @@ class Supervisor:
                 feed.stop()
             ctx.destroy(linger=0)
         return {"stop_reason": reason, "restarts": {n: s.restarts for n, s in self.children.items() if s.restarts},
-                "events": self.events, "status": self.status}
+                "events": self.events, "status": self.status,
+                "processes": {p.name: p.role.runs for p in self.procs}}
 
     def _start_all(self, ctl, status) -> float:
         """Wait for every process's hello, then give them all the same t0."""
@@ -253,7 +269,7 @@ class Supervisor:
     def _shutdown(self, ctl, clock: _Clock) -> None:
         from vitlctl.messages import Event
 
-        workers = [s for n, s in self.children.items() if n != "recorder"]
+        workers = [s for n, s in self.children.items() if n != self.recorder]
         deadline = time.monotonic() + 10.0
         while any(s.proc.is_alive() for s in workers) and time.monotonic() < deadline:
             ctl.send("control", Event(clock.now(), "stop", "supervisor"))
@@ -262,7 +278,7 @@ class Supervisor:
             if s.proc.is_alive():
                 s.proc.kill()
             s.proc.join(timeout=5)
-        rec = self.children["recorder"]
+        rec = self.children[self.recorder]
         deadline = time.monotonic() + 30.0
         while rec.proc.is_alive() and time.monotonic() < deadline:
             ctl.send("control", Event(clock.now(), "stop_recorder", "supervisor"))

@@ -10,36 +10,25 @@ from typing import Any
 
 from vitlctl.config.runtime import RealtimeRuntimeConfig
 
-ROLE_PROCESS = {"plant": "plant", "onboard": "fc"}  # the process that runs each graph role's nodes
+SUPERVISOR = "supervisor"  # the supervisor's endpoint (control messages): base_port; the graph's processes follow
 
 
-SLOTS = {"plant": 0, "ground": 1, "fc": 2, "supervisor": 3, "recorder": 4}
-
-
-INSTANCE_SLOT0 = 10
-
-
-def endpoints(cfg: RealtimeRuntimeConfig, instances: int) -> dict[str, str]:
-    """Where each process publishes."""
-    g, o, b = cfg.ground_host, cfg.onboard_host, cfg.base_port
-    eps = {
-        "plant": f"tcp://{g}:{b + SLOTS['plant']}",
-        "ground": f"tcp://{g}:{b + SLOTS['ground']}",
-        "fc": f"tcp://{o}:{b + SLOTS['fc']}",
-        "supervisor": f"tcp://{g}:{b + SLOTS['supervisor']}",
-        "recorder": f"tcp://{g}:{b + SLOTS['recorder']}",
-    }
-    for k in range(instances):
-        eps[f"instance-{k}"] = f"tcp://{o}:{b + INSTANCE_SLOT0 + k}"
+def endpoints(cfg: RealtimeRuntimeConfig, procs) -> dict[str, str]:
+    """Where each process publishes: the supervisor at ``base_port``, the graph's processes (``graph.processes``)
+    at the ports after it, in graph order, each on the host of its role's machine."""
+    host = {"ground": cfg.ground_host, "onboard": cfg.onboard_host}
+    eps = {SUPERVISOR: f"tcp://{cfg.ground_host}:{cfg.base_port}"}
+    for i, p in enumerate(procs, start=1):
+        eps[p.name] = f"tcp://{host[p.role.machine]}:{cfg.base_port + i}"
     return eps
 
 
-def ports_in_use(cfg: RealtimeRuntimeConfig, instances: int) -> list[str]:
+def ports_in_use(cfg: RealtimeRuntimeConfig, procs) -> list[str]:
     """The endpoints whose TCP port something on this machine already holds (another real-time run)."""
     import socket
 
     busy = []
-    for name, ep in endpoints(cfg, instances).items():
+    for name, ep in endpoints(cfg, procs).items():
         host, _, port = ep.removeprefix("tcp://").rpartition(":")
         with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sk:
             sk.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as ZeroMQ binds: only a live listener blocks
@@ -54,12 +43,20 @@ def ports_in_use(cfg: RealtimeRuntimeConfig, instances: int) -> list[str]:
 class ProcessSpec:
     """Everything a child needs: picklable, so children can be spawned (not forked)."""
 
-    role: str
+    process: Any  # the graph.Process it runs (its name, its role, which instance)
     config: Any  # the typed VitlConfig
     endpoints: dict[str, str]
     t0: float  # monotonic time of t = 0
-    instance: int = -1
     run_dir: str = ""
+    scripted: bool = False  # benchmarks: the ground's camera flies the mission's path instead of following Vicon
+
+    @property
+    def name(self) -> str:
+        return self.process.name
+
+    @property
+    def instance(self) -> int:
+        return self.process.instance
 
 
 def _keys(cfg: RealtimeRuntimeConfig):
@@ -131,9 +128,8 @@ def _child_setup(spec: ProcessSpec):
     ctx = zmq.Context()
     rt = spec.config.runtime
     keys = _keys(rt)
-    me = "ground" if spec.role == "ground-scripted" else spec.role if spec.instance < 0 else f"instance-{spec.instance}"
-    pub = Publisher(ctx, spec.endpoints[me], keys) if me in spec.endpoints else None
-    control = Subscriber(ctx, [spec.endpoints["supervisor"]], ["control"], keys)
+    pub = Publisher(ctx, spec.endpoints[spec.name], keys)
+    control = Subscriber(ctx, [spec.endpoints[SUPERVISOR]], ["control"], keys)
     return ctx, pub, control, keys
 
 
