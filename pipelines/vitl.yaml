@@ -8,6 +8,8 @@
 # perception node is the one that real time splits (`runs_as`): its frames are
 # rendered by the ground process and estimated by the instance processes (the same
 # per-frame estimator the node runs).  Change a role here and the processes change.
+# nice: the processes off the 200 Hz path yield the CPU to the plant's and the
+# flight computer's ticks where they share a machine.
 # Message types: vitlctl.messages.
 name: vitl
 roles:
@@ -22,12 +24,14 @@ roles:
     process: ground
     runs: ground
     machine: ground
+    nice: 10
   instance:
     about: one estimator instance on its share of the staggered frames (scheduling.instances of them)
     process: instance
     runs: instance
     count: scheduling.instances
     machine: onboard
+    nice: 10
   onboard:
     about: the flight computer (estimator, failsafe, controller, mission, safety), ticked by each IMU sample
     process: fc
@@ -39,6 +43,7 @@ roles:
     process: recorder
     runs: recorder
     machine: ground
+    nice: 10
 topics:
   truth: State
   imu: ImuSample

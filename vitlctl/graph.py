@@ -55,6 +55,7 @@ class Role:
     machine: str = "ground"  # one of MACHINES
     ticked_by: str = "clock"  # runs=nodes: one of TICKED_BY
     count: str = ""  # a config key whose value is the number of processes (scheduling.instances); "": one
+    nice: int = 0  # the processes' niceness (0-19): >0 yields the CPU to the 200 Hz loops on a shared machine
 
 
 @dataclass(frozen=True)
@@ -92,6 +93,9 @@ def load_graph(name: str = "vitl") -> Graph:
                                      ("machine", r.machine, MACHINES)):
             if value not in allowed:
                 raise ConfigError(f"pipeline {name}: role {r.name!r} has {what} {value!r}; one of {', '.join(allowed)}")
+    for r in roles.values():
+        if not (isinstance(r.nice, int) and 0 <= r.nice <= 19):
+            raise ConfigError(f"pipeline {name}: role {r.name!r} has nice {r.nice!r}; an integer from 0 to 19")
     if len({r.process for r in roles.values()}) != len(roles):
         raise ConfigError(f"pipeline {name}: two roles name the same process")
     for n in graph.nodes:

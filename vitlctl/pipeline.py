@@ -294,7 +294,8 @@ def run_flight_realtime(typed: VitlConfig, out_dir: Path, kill_instance_at: tupl
         "stop_reason": info["stop_reason"],
         "evaluated_s": evaluated_s,
         "restarts": info["restarts"],
-        "processes": info["processes"],
+        "processes": {name: {"runs": r, "cpu_s": float(status[name].get("cpu_s", float("nan")))}
+                      for name, r in runs.items()},  # what each ran and the CPU it used
         "events": [list(e) for e in info["events"]],
     })
     (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))

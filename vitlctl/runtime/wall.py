@@ -125,6 +125,10 @@ def _child_setup(spec: ProcessSpec):
     from vitlctl.transport import Publisher, Subscriber
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if spec.process.role.nice:  # off the 200 Hz path: the plant's and the flight computer's ticks get the CPU first
+        import os
+
+        os.nice(spec.process.role.nice)
     ctx = zmq.Context()
     rt = spec.config.runtime
     keys = _keys(rt)
@@ -155,6 +159,7 @@ def _stop_requested(control) -> bool:
 
 
 def _status(pub, clock: _Clock, role: str, values: dict) -> None:
+    """A process's status, with the CPU seconds it has used (``cpu_s``: its share of the machine)."""
     from vitlctl.messages import Status
 
-    pub.send(f"status.{role}", Status(clock.now(), role, values))
+    pub.send(f"status.{role}", Status(clock.now(), role, {**values, "cpu_s": time.process_time()}))
