@@ -1,6 +1,6 @@
 """The command line's consoles and its one way to fail: a one-line error on stderr, exit code 2.
 
-Every command group (``vitlctl/cli.py``, ``render/cli.py``, ``perception/cli.py``,
+Every command group (``vitlctl/cli/``, ``render/cli.py``, ``perception/cli.py``,
 ``gui/cli.py``) and the flight's Hydra entry point (``fly.py``) use these.
 """
 

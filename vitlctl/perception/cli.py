@@ -1,5 +1,5 @@
 """Command functions of the pose estimator (``train``, ``export onnx``, ``eval perception``), registered by
-``vitlctl/cli.py``.
+``vitlctl/cli/__init__.py``.
 
 Bad input stops with one line and exit code 2.
 """

@@ -1,6 +1,6 @@
 """Command line of the renderers: ``vitlctl render export-ply|frame`` and ``vitlctl bench render``.
 
-Registered by ``vitlctl/cli.py``::
+Registered by ``vitlctl/cli/__init__.py``::
 
     from vitlctl.render.cli import bench_render_command, render_app
     app.add_typer(render_app, name="render")
