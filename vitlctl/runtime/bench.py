@@ -1,4 +1,4 @@
-"""Benchmarks of the real-time processes: ``vitlctl bench inference`` and ``vitlctl bench soak``.
+"""Benchmarks of the real-time processes: ``vitlctl bench inference`` and ``vitlctl soak``.
 """
 
 from __future__ import annotations

@@ -23,7 +23,7 @@ All processes share ``time.monotonic()`` (one machine); the run's clock is
 ``monotonic() - t0`` with ``t0`` chosen by the supervisor.  The pieces:
 ``vitlctl.runtime.wall`` (endpoints, clock, a process's bus), ``.roles`` (one
 function per kind of role), ``.supervisor`` and ``.bench`` (``bench inference``,
-``bench soak``).
+``soak``).
 """
 
 from __future__ import annotations
