@@ -16,6 +16,7 @@ from scipy.stats import chi2
 from vitlctl.core import dkf, so3
 from vitlctl.core.sensors import ImuNoise
 from vitlctl.estimation import REJECTION_CLASSES, DelayedKalmanFilter
+from vitlctl.summaries import FilterSummary
 from vitlctl.estimation.bench import numpy_delayed_update
 from vitlctl.frames import E3, G, Pose, camera_rotation_forward
 from vitlctl.messages import ImuSample, PoseMeasurement
@@ -621,13 +622,14 @@ def test_the_first_fix_gets_the_checks_every_fix_gets():
     for cov, R, _ in bad:
         node.on_message("fix", PoseMeasurement(0.0, good.p, R, cov, "test", 0), 0.55)
         assert node.filter is None
-    assert node.summary() == {"started": False, "rejected": {"nonfinite": 1, "bad_covariance": 1, "bad_rotation": 1}}
+    assert node.summary() == FilterSummary(started=False,
+                                           rejected={"nonfinite": 1, "bad_covariance": 1, "bad_rotation": 1})
     assert [(o.status, o.reason) for o in node._pending] == [("rejected", r) for _, _, r in bad]
     node.on_message("fix", good, 0.6)
     assert node.filter is not None
     node.on_message("imu", ImuSample(0.6, np.zeros(3), np.array([0.0, 0.0, G])), 0.6)
     summary = node.summary()
-    assert summary["started"] and summary["rejected"]["nonfinite"] == 1 and summary["rejected"]["bad_covariance"] == 1
+    assert summary.started and summary.rejected["nonfinite"] == 1 and summary.rejected["bad_covariance"] == 1
 
 
 def test_a_fix_ahead_of_a_lagging_filter_is_held_not_rejected():
@@ -659,10 +661,26 @@ def test_a_fix_ahead_of_a_lagging_filter_is_held_not_rejected():
     imu_until(1.0)
     applied = node.filter.counts()["applied"]
     node.on_message("fix", again(1.3), 1.0)  # 0.3 s ahead of the filter
-    assert node.filter.counts()["applied"] == applied and node.summary()["held"] == 1
+    assert node.filter.counts()["applied"] == applied and node.summary().held == 1
     imu_until(1.295)
     assert node.filter.counts()["applied"] == applied  # not yet: the IMU has not reached its capture time
     imu_until(1.3)
     assert node.filter.counts()["applied"] == applied + 1
     node.on_message("fix", again(2.5), 1.3)  # 1.2 s ahead: past the hold, a future fix
-    assert node.summary()["rejected"]["future"] == 1 and node.summary()["held"] == 1
+    assert node.summary().rejected["future"] == 1 and node.summary().held == 1
+
+
+def test_a_summary_crosses_a_process_as_json_and_comes_back_typed():
+    """The filter's summary goes through a real-time status message (orjson) and is read back as the same record;
+    a field it does not have is an error naming it."""
+    import orjson
+
+    from vitlctl.messages import Status
+    from vitlctl.transport import decode, encode
+
+    s = FilterSummary(started=True, rejected={"stale": 2}, fixes_applied=40, mode="delayed", resets=1, held=3)
+    _topic, status = decode(encode("status.fc", Status(1.0, "fc", {"estimator": s})))
+    assert FilterSummary.from_dict(status.values["estimator"]) == s
+    assert orjson.loads(orjson.dumps(s)) == s.as_dict()
+    with pytest.raises(ValueError, match=r"FilterSummary: unknown fields \['bogus'\]"):
+        FilterSummary.from_dict({**s.as_dict(), "bogus": 1})

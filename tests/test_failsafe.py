@@ -52,7 +52,7 @@ def test_vision_lost_mid_leg_stops_and_lands_where_it_is(tmp_path, vision_lost_a
 
 def test_without_the_failsafe_the_vehicle_flies_on_blind(tmp_path, vision_lost_at):
     m, col = fly(tmp_path, "failsafe.vision_timeout_s=0", "failsafe.max_position_sigma_m=0")
-    assert m["failsafe"] == {"fired": False}
+    assert m["failsafe"] == {"fired": False, "reason": None, "t_s": None, "detail": None}
     # the mission goes on on dead reckoning: out to the end of the leg and back, until the safety pilot (3 m off the
     # path) takes over, or to its end metres off
     assert m["stop_reason"] in ("mission_complete", "tracking_lost") and m["duration_s"] > LOSS_AT_S + 15.0
@@ -107,7 +107,7 @@ def test_the_node_fires_once_only_while_flying_and_only_with_vision_in_the_loop(
     assert [t for t, _ in bus.sent] == ["failsafe", "events"] and bus.sent[0][1].kind == "failsafe_vision_timeout"
     node.tick(13.0, bus)
     assert len(bus.sent) == 2  # once
-    assert node.summary()["reason"] == "vision_timeout" and node.summary()["t_s"] == 12.0
+    assert node.summary().reason == "vision_timeout" and node.summary().t_s == 12.0
 
     node, bus = _node(vision_timeout_s=0, max_position_sigma_m=0.5), _Bus()
     node.on_message("desired", _desired(0.0, "land"), 0.0)

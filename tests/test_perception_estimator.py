@@ -146,7 +146,7 @@ def test_tnnmo_perception_node_publishes_late_fixes_of_the_rendered_frames():
         p_true = x_true + R @ camera.T_BC.p
         assert np.linalg.norm(m.p - p_true) < 0.3
     s = node.summary()
-    assert s["fixes"] == len(fixes) and set(s["no_fix"]) >= {"blank", "pnp_failed"}
+    assert s.fixes == len(fixes) and set(s.no_fix) >= {"blank", "pnp_failed"}
 
 
 def test_beyond_its_training_envelope_it_says_no_fix_rather_than_a_wrong_one(estimator, renderer):

@@ -198,7 +198,8 @@ def test_realtime_flight_survives_a_killed_instance_and_leaves_nothing_behind(tm
     assert 4.0 < tm["vision_rate_hz"] < 5.2  # 5 Hz commanded, one instance was down for a while
     assert 0.27 < tm["delay_mean_s"] < 0.8 and tm["delay_p95_s"] < 1.0  # 0.075 s link + 0.2 s inference + render
     # the ground renders each 5 Hz grid slot at most once; slots it was too busy for are counted, not rendered late
-    assert tm["frames_rendered"] + tm["frames_skipped"] <= 5.0 * m["duration_s"] + 2
+    # (the ground, niced, sees the supervisor's stop a little after the plant, whose last sample ends duration_s)
+    assert tm["frames_rendered"] + tm["frames_skipped"] == tm["grid_slots"] <= 5.0 * (m["duration_s"] + 1.0)
     assert tm["frames_rendered"] > 0.8 * 5.0 * m["duration_s"] - 10
     assert m["control"]["position"]["mae"] < 0.6  # robustness, not accuracy: the accuracy figures come from fly and bench
     assert json.loads((tmp_path / "metrics.json").read_text())["timing"] == tm

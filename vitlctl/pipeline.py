@@ -28,6 +28,7 @@ from vitlctl.nodes.base import Node
 from vitlctl.nodes.mission import MissionNode
 from vitlctl.nodes.safety import SafetyNode
 from vitlctl.records import McapRecorder
+from vitlctl.summaries import FilterSummary, as_json
 from vitlctl.vehicle import Quadrotor
 
 
@@ -148,7 +149,7 @@ class FlightResult:
     nees: tuple[np.ndarray, np.ndarray] | None = None  # (t, 9-dof NEES) at each covariance sample, for Monte-Carlo checks
 
 
-def evaluate_topics(topics: dict[str, dict], dt_s: float, estimator_summary: dict):
+def evaluate_topics(topics: dict[str, dict], dt_s: float, estimator_summary: FilterSummary | None):
     """The run's figures from its logged topics (both runtimes): ``(metrics, evaluated_s, nees_series)``.
 
     ``topics`` maps truth, estimate, desired, command (and estimate_cov where
@@ -169,7 +170,11 @@ def evaluate_topics(topics: dict[str, dict], dt_s: float, estimator_summary: dic
         series = (t_nees[armed], nees[armed])
         metrics["consistency"] = consistency_of(series[1])
         est = estimator_summary
-        metrics["consistency"].update({k: est[k] for k in ("rejected", "fixes_applied", "mode", "resets") if k in est})
+        if est is not None and est.started:
+            metrics["consistency"].update({"rejected": est.rejected, "fixes_applied": est.fixes_applied,
+                                           "mode": est.mode, "resets": est.resets})
+        elif est is not None:
+            metrics["consistency"]["rejected"] = est.rejected
     return metrics, evaluated_s, series
 
 
@@ -181,9 +186,9 @@ def add_node_summaries(metrics: dict, summaries: dict[str, dict]) -> None:
     their names, any other node's (a plugin's too) under ``nodes.<name>``."""
     for name, summary in summaries.items():
         if name in ("failsafe", "safety"):
-            metrics[name] = summary
+            metrics[name] = as_json(summary)
         elif name not in SUMMARIES_ELSEWHERE:
-            metrics.setdefault("nodes", {})[name] = summary
+            metrics.setdefault("nodes", {})[name] = as_json(summary)
 
 
 def run_flight(cfg: DictConfig, out_dir: Path, record: bool | None = None, extra_taps: tuple = (),
@@ -215,10 +220,12 @@ def run_flight(cfg: DictConfig, out_dir: Path, record: bool | None = None, extra
     wall = time.perf_counter() - wall0
     cols = {k: collector.columns(k) for k in ("truth", "estimate", "desired", "command", "estimate_cov")}
     summaries = {n.name: n.summary() for n in flight.nodes if hasattr(n, "summary")}
-    metrics, evaluated_s, series = evaluate_topics(cols, flight.runtime.dt_s, summaries.get("estimator", {}))
+    est = summaries.get("estimator")
+    metrics, evaluated_s, series = evaluate_topics(cols, flight.runtime.dt_s,
+                                                   est if isinstance(est, FilterSummary) else None)
     perception = summaries.get("perception")
     if perception:
-        metrics["timing"] = perception
+        metrics["timing"] = as_json(perception)
     add_node_summaries(metrics, summaries)
     metrics.update(
         {
@@ -262,11 +269,12 @@ def run_flight_realtime(typed: VitlConfig, out_dir: Path, kill_instance_at: tupl
         from vitlctl.records.mcap_log import RecordingError
 
         raise RecordingError(f"{out_dir / 'flight.mcap'}: the real-time flight logged no {', '.join(missing)}")
-    runs = info["processes"]  # process name -> what it runs (graph roles)
-    status = {name: info["status"].get(name, {}) for name in runs}
+    runs = info.processes  # process name -> what it runs (graph roles)
+    status = {name: info.status.get(name, {}) for name in runs}
     node_procs = [v for name, v in status.items() if runs[name] == "nodes"]
     nodes = {k: v for st in node_procs for k, v in st.items() if isinstance(v, dict)}  # each node's summary
-    metrics, evaluated_s, _ = evaluate_topics(topics, typed.runtime.dt_s, nodes.get("estimator", {}))
+    est = FilterSummary.from_dict(nodes["estimator"]) if "estimator" in nodes else None  # from its status message
+    metrics, evaluated_s, _ = evaluate_topics(topics, typed.runtime.dt_s, est)
     add_node_summaries(metrics, nodes)  # wherever the graph ran them
     timing = {"deadline_misses_200hz": sum(int(st.get("deadline_misses_200hz", 0)) for st in node_procs)}
     if "fix" in topics:
@@ -286,17 +294,18 @@ def run_flight_realtime(typed: VitlConfig, out_dir: Path, kill_instance_at: tupl
     timing["link_lost"] = int(ground.get("link_lost", 0))
     timing["frames_rendered"] = int(ground.get("rendered", 0))
     timing["frames_skipped"] = int(ground.get("skipped", 0))
+    timing["grid_slots"] = int(ground.get("slots", 0))  # the grid's frames while the ground ran
     metrics["timing"] = timing
     metrics.update({
         "duration_s": float(topics["truth"]["t"][-1]),
         "wall_s": wall,
         "real_time_factor": float(topics["truth"]["t"][-1]) / wall,
-        "stop_reason": info["stop_reason"],
+        "stop_reason": info.stop_reason,
         "evaluated_s": evaluated_s,
-        "restarts": info["restarts"],
+        "restarts": info.restarts,
         "processes": {name: {"runs": r, "cpu_s": float(status[name].get("cpu_s", float("nan")))}
                       for name, r in runs.items()},  # what each ran and the CPU it used
-        "events": [list(e) for e in info["events"]],
+        "events": [list(e) for e in info.events],
     })
     (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
     return FlightResult(metrics, out_dir, {})

@@ -16,6 +16,7 @@ from vitlctl.messages import Covariance, Event, FixOutcome, PoseMeasurement
 from vitlctl.nodes.base import Bus, Node
 from vitlctl.scene.camera import Camera
 from vitlctl.vehicle import Quadrotor
+from vitlctl.summaries import FilterSummary
 
 
 class DkfEstimator(Node):
@@ -152,14 +153,14 @@ class DkfEstimator(Node):
         if self.cov_every and round(t / self.period_s) % self.cov_every == 0:
             bus.publish("estimate_cov", Covariance(f.t, f.P))
 
-    def summary(self) -> dict:
+    def summary(self) -> FilterSummary:
         """Fix bookkeeping for metrics.json."""
         if self.filter is None:
-            return {"started": False, "rejected": dict(self.rejected_before_start)}
+            return FilterSummary(started=False, rejected=dict(self.rejected_before_start))
         c = self.filter.counts()
         rejected = {k: v + self.rejected_before_start.get(k, 0) for k, v in c["rejected"].items()}
-        return {"started": True, "fixes_applied": c["applied"], "rejected": rejected, "mode": self.cfg.mode,
-                "imu_out_of_order": c["imu_out_of_order"], "resets": c["resets"], "held": self.held}
+        return FilterSummary(started=True, fixes_applied=c["applied"], rejected=rejected, mode=self.cfg.mode,
+                             imu_out_of_order=c["imu_out_of_order"], resets=c["resets"], held=self.held)
 
 
 def _time_of(fix: PoseMeasurement) -> float:

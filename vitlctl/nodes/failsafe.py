@@ -23,6 +23,7 @@ import numpy as np
 from vitlctl.config.failsafe import FailsafeConfig
 from vitlctl.messages import Desired, Estimate, Event, FixOutcome
 from vitlctl.nodes.base import Bus, Node
+from vitlctl.summaries import FailsafeSummary
 
 ACCEPTED = ("init", "applied", "reset")
 NOT_FLYING = ("idle", "land", "done")
@@ -78,8 +79,8 @@ class FailsafeNode(Node):
         bus.publish("failsafe", msg)
         bus.publish("events", msg)
 
-    def summary(self) -> dict:
+    def summary(self) -> FailsafeSummary:
         if self.fired is None:
-            return {"fired": False}
+            return FailsafeSummary(fired=False)
         t, reason, detail = self.fired
-        return {"fired": True, "reason": reason, "t_s": t, "detail": detail}
+        return FailsafeSummary(fired=True, reason=reason, t_s=t, detail=detail)

@@ -15,6 +15,7 @@ from vitlctl.messages import Event, PoseMeasurement, State
 from vitlctl.nodes.base import Bus, Node
 from vitlctl.scene.camera import Camera
 from vitlctl.vehicle import Quadrotor
+from vitlctl.summaries import FixTiming
 
 
 class GridPerception(Node):
@@ -54,19 +55,19 @@ class GridPerception(Node):
     def on_message(self, topic: str, msg: State, t: float) -> None:
         self.truth = msg
 
-    def summary(self) -> dict:
+    def summary(self) -> FixTiming:
         """Achieved rate and delay of the fixes, and drops (for metrics.json)."""
         d = np.asarray(self.delays)
         if d.size == 0:
-            return {"fixes": 0, "dropped": self.sched.dropped}
-        return {
-            "fixes": int(d.size),
-            "vision_rate_hz": float(self.sched.taken / max(self.sched.grid_time(self.sched.next_frame), 1e-9)),
-            "delay_mean_s": float(d.mean()),
-            "delay_p50_s": float(np.percentile(d, 50)),
-            "delay_p95_s": float(np.percentile(d, 95)),
-            "dropped": int(self.sched.dropped),
-        }
+            return FixTiming(fixes=0, dropped=int(self.sched.dropped))
+        return FixTiming(
+            fixes=int(d.size),
+            dropped=int(self.sched.dropped),
+            vision_rate_hz=float(self.sched.taken / max(self.sched.grid_time(self.sched.next_frame), 1e-9)),
+            delay_mean_s=float(d.mean()),
+            delay_p50_s=float(np.percentile(d, 50)),
+            delay_p95_s=float(np.percentile(d, 95)),
+        )
 
     estimator: "FrameEstimator"
     renderer = None  # set by options whose estimator needs pixels

@@ -20,6 +20,7 @@ import numpy as np
 
 from vitlctl.messages import Desired, Event, State
 from vitlctl.nodes.base import Bus, Node
+from vitlctl.summaries import SafetySummary
 
 STOP_REASONS = ("diverged", "tracking_lost")
 # the events that end a flight (their kind is the stop reason): the mission's two ends and the safety stops
@@ -70,7 +71,7 @@ class SafetyNode(Node):
         self.t_stop = t
         bus.publish("events", Event(t, self.stop_reason, self.detail))
 
-    def summary(self) -> dict:
+    def summary(self) -> SafetySummary:
         if self.stop_reason is None:
-            return {"stopped": False}
-        return {"stopped": True, "reason": self.stop_reason, "t_s": self.t_stop, "detail": self.detail}
+            return SafetySummary(stopped=False)
+        return SafetySummary(stopped=True, reason=self.stop_reason, t_s=self.t_stop, detail=self.detail)

@@ -17,6 +17,7 @@ from vitlctl.messages import PoseMeasurement
 from vitlctl.nodes.perception import GridPerception
 from vitlctl.config.perception import TnnmoPerceptionConfig
 from vitlctl.scene.camera import Camera
+from vitlctl.summaries import FixTiming
 
 
 def estimator_from_config(cfg: TnnmoPerceptionConfig, camera: Camera):
@@ -74,7 +75,7 @@ class TnnmoPerception(GridPerception):
     def make_estimator(cfg: TnnmoPerceptionConfig, camera: Camera, rng: np.random.Generator) -> TnnmoFrameEstimator:
         return TnnmoFrameEstimator(estimator_from_config(cfg, camera))
 
-    def summary(self) -> dict:
+    def summary(self) -> FixTiming:
         out = super().summary()
-        out["no_fix"] = self.estimator.summary()["no_fix"]
+        out.no_fix = self.estimator.summary()["no_fix"]
         return out

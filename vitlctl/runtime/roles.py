@@ -238,7 +238,8 @@ def run_ground(spec: ProcessSpec) -> None:
         if now >= next_status:
             next_status = now + 1.0 / rt.status_rate_hz
             rs = np.asarray(render_s[-50:]) if render_s else np.zeros(1)
-            _status(pub, clock, spec.name, {"rendered": rendered, "skipped": skipped, "link_queue": link.depth,
+            _status(pub, clock, spec.name, {"rendered": rendered, "skipped": skipped, "slots": sched.next_frame,
+                                            "link_queue": link.depth,
                                            "link_lost": link.lost,
                                            "render_ms": float(rs.mean() * 1e3)})
             if _stop_requested(control):

@@ -48,6 +48,17 @@ def _child_main(target: str, spec: ProcessSpec) -> None:
 
 
 @dataclass
+class SupervisorResult:
+    """How a real-time flight ended, as the supervisor saw it."""
+
+    stop_reason: str
+    restarts: dict[str, int]  # restarted process -> times
+    events: list[tuple[float, str, str]]  # (t, kind, detail) of the supervisor's own events (restarts)
+    status: dict[str, dict]  # each process's last status values (its nodes' summaries as JSON)
+    processes: dict[str, str]  # process name -> what it ran (its role's ``runs``), in graph order
+
+
+@dataclass
 class Supervised:
     name: str
     target: str
@@ -140,7 +151,8 @@ class Supervisor:
         s.proc = self.ctx_mp.Process(target=_child_main, args=(s.target, s.spec), name=f"vitlctl-{s.name}", daemon=False)
         s.proc.start()
 
-    def run(self, kill_instance_at: tuple[int, float] | None = None, taps: tuple = (), control=None) -> dict:
+    def run(self, kill_instance_at: tuple[int, float] | None = None, taps: tuple = (), control=None
+            ) -> SupervisorResult:
         """Fly; returns the supervisor's counters (restarts, stop reason).  ``kill_instance_at`` is for tests.
 
         ``taps`` are called with every message the processes publish (a subscriber
@@ -238,9 +250,8 @@ class Supervisor:
             if feed is not None:
                 feed.stop()
             ctx.destroy(linger=0)
-        return {"stop_reason": reason, "restarts": {n: s.restarts for n, s in self.children.items() if s.restarts},
-                "events": self.events, "status": self.status,
-                "processes": {p.name: p.role.runs for p in self.procs}}
+        return SupervisorResult(reason, {n: s.restarts for n, s in self.children.items() if s.restarts}, self.events,
+                                self.status, {p.name: p.role.runs for p in self.procs})
 
     def _start_all(self, ctl, status) -> float:
         """Wait for every process's hello, then give them all the same t0."""
