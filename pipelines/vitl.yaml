@@ -8,8 +8,11 @@
 # perception node is the one that real time splits (`runs_as`): its frames are
 # rendered by the ground process and estimated by the instance processes (the same
 # per-frame estimator the node runs).  Change a role here and the processes change.
-# nice: the processes off the 200 Hz path yield the CPU to the plant's and the
-# flight computer's ticks where they share a machine.
+# Scheduling: the 200 Hz loops (plant, flight computer) run SCHED_FIFO at
+# rt_priority where the OS grants it (root or CAP_SYS_NICE, as on a lab's
+# onboard computer; else normal scheduling, reported as rt_priority 0 in their
+# status); the recorder is niced (nice: it only buffers and writes) so that it
+# yields the CPU to the others where they share a machine.
 # Message types: vitlctl.messages.
 name: vitl
 roles:
@@ -19,25 +22,25 @@ roles:
     runs: nodes
     ticked_by: clock
     machine: ground
+    rt_priority: 20
   ground:
     about: renders each grid frame over the ship scene from the latest motion-capture pose; the WiFi link
     process: ground
     runs: ground
     machine: ground
-    nice: 10
   instance:
     about: one estimator instance on its share of the staggered frames (scheduling.instances of them)
     process: instance
     runs: instance
     count: scheduling.instances
     machine: onboard
-    nice: 10
   onboard:
     about: the flight computer (estimator, failsafe, controller, mission, safety), ticked by each IMU sample
     process: fc
     runs: nodes
     ticked_by: imu
     machine: onboard
+    rt_priority: 20
   recorder:
     about: every topic of every process into the run's MCAP
     process: recorder

@@ -190,6 +190,8 @@ def test_the_graphs_roles_are_the_real_time_processes(tmp_path):
         (lambda raw: raw["roles"]["instance"].update(count="scheduling.nothing"), "names no config value"),
         (lambda raw: raw["roles"]["plant"].update(runs="dance"), "runs 'dance'"),
         (lambda raw: raw["roles"]["plant"].update(colour="red"), "malformed entry"),
+        (lambda raw: raw["roles"]["ground"].update(nice=-5), "nice -5; an integer from 0 to 19"),
+        (lambda raw: raw["roles"]["onboard"].update(rt_priority=120), "rt_priority 120; an integer from 0"),
     ):
         with pytest.raises(ConfigError) as exc:
             processes(load_graph(_graph_copy(tmp_path, edit)), typed)
@@ -236,3 +238,19 @@ def test_imu_watch_counts_the_gaps_known_answer():
     assert w.summary()["samples"] == 12 and w.summary()["gaps"] == 1
     assert w.summary()["max_gap_s"] == pytest.approx(0.055)
     assert [(t, m.kind) for t, m in bus.sent] == [("events", "imu_gap")] and "55.0 ms" in bus.sent[0][1].detail
+
+
+def test_warming_up_a_node_leaves_it_as_it_was():
+    """The real-time processes warm their nodes up before the clock starts (loading compiled code on a throwaway
+    copy): the nodes themselves are untouched, so a flight starts exactly as it would have."""
+    from vitlctl.graph import build_nodes, load_graph
+
+    _v, _t, built = build_nodes(validate(compose([])), load_graph("vitl"), 0.005,
+                                ["plant", "imu", "vicon", "estimator", "controller"])
+    before = {name: n.summary() if hasattr(n, "summary") else None for name, n in built.items()}
+    state = built["plant"].s.copy()
+    for n in built.values():
+        n.warm_up()
+    assert built["estimator"].filter is None and built["estimator"].summary() == before["estimator"]
+    assert built["imu"].truth is None and built["controller"].estimate is None
+    np.testing.assert_array_equal(built["plant"].s, state)

@@ -56,6 +56,7 @@ class Role:
     ticked_by: str = "clock"  # runs=nodes: one of TICKED_BY
     count: str = ""  # a config key whose value is the number of processes (scheduling.instances); "": one
     nice: int = 0  # the processes' niceness (0-19): >0 yields the CPU to the 200 Hz loops on a shared machine
+    rt_priority: int = 0  # SCHED_FIFO priority (1-99) where the OS grants it (CAP_SYS_NICE); 0: normal scheduling
 
 
 @dataclass(frozen=True)
@@ -96,6 +97,9 @@ def load_graph(name: str = "vitl") -> Graph:
     for r in roles.values():
         if not (isinstance(r.nice, int) and 0 <= r.nice <= 19):
             raise ConfigError(f"pipeline {name}: role {r.name!r} has nice {r.nice!r}; an integer from 0 to 19")
+        if not (isinstance(r.rt_priority, int) and 0 <= r.rt_priority <= 99):
+            raise ConfigError(f"pipeline {name}: role {r.name!r} has rt_priority {r.rt_priority!r}; an integer from "
+                              f"0 (normal scheduling) to 99")
     if len({r.process for r in roles.values()}) != len(roles):
         raise ConfigError(f"pipeline {name}: two roles name the same process")
     for n in graph.nodes:

@@ -22,6 +22,20 @@ def _period(rate_hz: float, dt_s: float, what: str) -> float:
     return ticks * dt_s
 
 
+def _warm_up(node: Node) -> None:
+    """Two ticks of a throwaway copy of ``node``, on the resting state (loads its compiled code)."""
+    import copy
+
+    from vitlctl.nodes.base import DiscardBus
+
+    spare, z = copy.deepcopy(node), np.zeros(3)
+    rest = State(0.0, z.copy(), z.copy(), np.eye(3), z.copy(), np.zeros(4), np.array([0.0, 0.0, 9.81]), True)
+    for t in (0.0, node.period_s):
+        if "truth" in spare.subscribes:
+            spare.on_message("truth", rest, t)
+        spare.tick(t, DiscardBus())
+
+
 class PlantNode(Node):
     """Integrates the vehicle under the latest rotor command and publishes the truth."""
 
@@ -44,6 +58,10 @@ class PlantNode(Node):
 
     def on_message(self, topic: str, msg, t: float) -> None:
         self.w_cmd = msg.rotor_speed_cmd
+
+    def warm_up(self) -> None:
+        """Two steps of a throwaway copy (loads the compiled dynamics)."""
+        _warm_up(self)
 
     def tick(self, t: float, bus: Bus) -> None:
         sc, inertia, pos, spin = self.vehicle.packed
@@ -83,6 +101,10 @@ class ImuNode(Node):
     def on_message(self, topic: str, msg: State, t: float) -> None:
         self.truth = msg
 
+    def warm_up(self) -> None:
+        """Two ticks of a throwaway copy on the resting state."""
+        _warm_up(self)
+
     def tick(self, t: float, bus: Bus) -> None:
         s = self.truth
         if s is None:
@@ -112,6 +134,10 @@ class ViconNode(Node):
 
     def on_message(self, topic: str, msg: State, t: float) -> None:
         self.truth = msg
+
+    def warm_up(self) -> None:
+        """Two ticks of a throwaway copy on the resting state."""
+        _warm_up(self)
 
     def tick(self, t: float, bus: Bus) -> None:
         s = self.truth

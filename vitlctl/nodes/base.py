@@ -25,6 +25,19 @@ class Node:
     def tick(self, t: float, bus: Bus) -> None:
         """Periodic work at time ``t``."""
 
+    def warm_up(self) -> None:
+        """Called once by a real-time process before the clock starts: exercise the node's compiled code on a
+        throwaway copy, so that the flight's first ticks do not pay for loading it (default: nothing)."""
+
+
+class DiscardBus:
+    """A bus that drops what it is given (for warm-ups)."""
+
+    now = 0.0
+
+    def publish(self, topic: str, msg: Any, delay_s: float = 0.0) -> None:
+        pass
+
 
 def ticks_per_period(nodes: list[Node], dt_s: float) -> list[tuple[Node, int]]:
     """``(node, k)``: each node ticks on every k-th runtime tick (its period; none: every tick).

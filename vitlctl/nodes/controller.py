@@ -41,6 +41,18 @@ class GeometricController(Node):
         else:
             self.desired = msg
 
+    def warm_up(self) -> None:
+        """One control step of a throwaway copy at hover."""
+        import copy
+
+        from vitlctl.nodes.base import DiscardBus
+
+        spare, z = copy.deepcopy(self), np.zeros(3)
+        spare.estimate = Estimate(0.0, np.array([0.0, 0.0, 1.0]), z.copy(), np.eye(3), z.copy(), z.copy(), np.ones(15))
+        spare.desired = Desired(0.0, np.array([0.0, 0.0, 1.0]), z.copy(), z.copy(), z.copy(), z.copy(),
+                                np.array([1.0, 0.0, 0.0]), "hover")
+        spare.tick(0.0, DiscardBus())
+
     def tick(self, t: float, bus: Bus) -> None:
         est, des = self.estimate, self.desired
         if est is None or des is None or des.phase in DISARMED_PHASES:

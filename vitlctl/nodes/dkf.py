@@ -136,6 +136,24 @@ class DkfEstimator(Node):
             return
         self._record(self.filter.fuse(fix), fix.instance)
 
+    def warm_up(self) -> None:
+        """A throwaway copy starts on a fix, predicts on level IMU samples, fuses a late fix and publishes."""
+        import copy
+
+        from vitlctl.messages import ImuSample
+        from vitlctl.nodes.base import DiscardBus
+
+        spare, bus = copy.deepcopy(self), DiscardBus()
+        p_sc, r_sc = self.T_BC.p + np.array([0.0, 0.0, 1.0]), np.ascontiguousarray(self.T_BC.R)
+        spare.on_message("fix", PoseMeasurement(0.0, p_sc, r_sc, self.default_cov.copy(), "warm_up", 0), 0.0)
+        zero, up = np.zeros(3), np.array([0.0, 0.0, 9.81])
+        for k in range(1, 121):
+            t = k * self.period_s
+            spare.on_message("imu", ImuSample(t, zero.copy(), up.copy()), t)
+            if k == 110:  # 0.55 s after its capture, as a fix arrives in flight
+                spare.on_message("fix", PoseMeasurement(t - 0.5, p_sc, r_sc, self.default_cov.copy(), "warm_up", 0), t)
+            spare.tick(t, bus)
+
     # -------------------------------------------------------------- outputs
 
     def tick(self, t: float, bus: Bus) -> None:

@@ -67,6 +67,16 @@ def _ground_process(spec: ProcessSpec) -> str:
 RUNNERS = {"nodes": "run_nodes", "ground": "run_ground", "instance": "run_instance", "recorder": "run_recorder"}
 
 
+def _freeze_garbage() -> None:
+    """Collect once and move everything alive now (modules, compiled code, the nodes) out of the cyclic
+    collector's reach (``gc.freeze``): a full collection in flight then walks only what the flight allocated,
+    instead of stalling a 200 Hz loop for tens of milliseconds."""
+    import gc
+
+    gc.collect()
+    gc.freeze()
+
+
 def _summaries(nodes) -> dict:
     """Each node's ``summary()`` by node name (in its process's status: what metrics.json reports)."""
     return {n.name: n.summary() for n in nodes if hasattr(n, "summary")}
@@ -102,6 +112,9 @@ def run_nodes(spec: ProcessSpec) -> None:
     subs = _subscribers(ctx, by_endpoint, keys)
     tick_sub = next((sub for topics, sub in subs if "imu" in topics), None) if by_imu else None
     others = [sub for _topics, sub in subs if sub is not tick_sub]
+    for n in nodes:  # load compiled code now, not in the flight's first ticks
+        n.warm_up()
+    _freeze_garbage()
     clock = _Clock(_wait_for_start(pub, control, name))
     bus = WallBus(nodes, pub, clock)
     fix_delays: list[float] = []
@@ -160,6 +173,8 @@ def run_nodes(spec: ProcessSpec) -> None:
             if mission is not None:
                 vals["phase"] = mission.phase
             vals.update(_summaries(nodes))
+            if spec.process.role.rt_priority:
+                vals["rt_priority"] = spec.rt_granted  # 0: the OS did not grant SCHED_FIFO
             _status(pub, clock, name, vals)
             stop = False
             for _topic, cm in control.drain():

@@ -49,6 +49,7 @@ class ProcessSpec:
     t0: float  # monotonic time of t = 0
     run_dir: str = ""
     scripted: bool = False  # benchmarks: the ground's camera flies the mission's path instead of following Vicon
+    rt_granted: int = 0  # the SCHED_FIFO priority the OS granted the process (set in the child)
 
     @property
     def name(self) -> str:
@@ -118,6 +119,23 @@ class WallBus:
             self.pub.send(topic, msg)
 
 
+def _set_priority(spec: ProcessSpec) -> None:
+    """The role's scheduling: niced off the 200 Hz path; SCHED_FIFO on it where the OS grants it (else normal
+    scheduling, and the process's status says ``rt_priority: 0``)."""
+    import os
+
+    role = spec.process.role
+    if role.nice:
+        os.nice(role.nice)
+    spec.rt_granted = 0
+    if role.rt_priority and hasattr(os, "sched_setscheduler"):
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(role.rt_priority))
+            spec.rt_granted = role.rt_priority
+        except (PermissionError, OSError):
+            pass
+
+
 def _child_setup(spec: ProcessSpec):
     """Common start of every child: ignore Ctrl-C (the supervisor stops us), open the sockets."""
     import zmq
@@ -125,10 +143,7 @@ def _child_setup(spec: ProcessSpec):
     from vitlctl.transport import Publisher, Subscriber
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    if spec.process.role.nice:  # off the 200 Hz path: the plant's and the flight computer's ticks get the CPU first
-        import os
-
-        os.nice(spec.process.role.nice)
+    _set_priority(spec)
     ctx = zmq.Context()
     rt = spec.config.runtime
     keys = _keys(rt)
