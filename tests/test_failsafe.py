@@ -117,3 +117,26 @@ def test_the_node_fires_once_only_while_flying_and_only_with_vision_in_the_loop(
     node.on_message("desired", _desired(1.0, "leg1"), 1.0)
     node.tick(1.0, bus)
     assert bus.sent[0][1].kind == "failsafe_position_sigma"
+
+
+@pytest.mark.parametrize("estimator, waits", [("dkf", True), ("truth", False)])
+def test_no_take_off_before_the_filter_has_a_fix(tmp_path, estimator, waits):
+    """The first frame comes at 6 s (scheduling.start_s), after the planned 3 s on the deck: a vision-fusing filter
+    has nothing until 6.55 s, so the mission waits and takes off at 7.55 s (arm_after_fix_s = 1 s after it), the
+    whole flight that much later; with an estimator that needs no fix it takes off as planned."""
+    cfg = compose(["+mission=hover", "mission.hover_s=2", "perception=oracle", "run.record=false",
+                   "scheduling.start_s=6", f"estimator={estimator}"])
+    col = Collector(("events", "desired", "truth"))
+    m = run_flight(cfg, tmp_path, extra_taps=(col,)).metrics
+    assert m["stop_reason"] == "mission_complete"
+    ev = col.columns("events")
+    kinds = list(ev["kind"])
+    takeoff = float(ev["t"][kinds.index("phase")])  # idle -> takeoff
+    truth = col.columns("truth")
+    lifted = float(truth["t"][np.argmax(truth["x"][:, 2] > truth["x"][0, 2] + 0.02)])
+    if waits:
+        assert kinds[:2] == ["waiting_for_fix", "armed"] and takeoff == pytest.approx(7.55, abs=1e-6)
+        assert "first fix accepted at 6.55 s" in ev["detail"][1]
+        assert 7.55 < lifted < 9.5
+    else:
+        assert "waiting_for_fix" not in kinds and takeoff == pytest.approx(3.0, abs=1e-6) and 3.0 < lifted < 5.0

@@ -15,7 +15,7 @@ import yaml
 import numpy as np
 
 from vitlctl import messages
-from vitlctl.config import ConfigError, build
+from vitlctl.config import ConfigError, build, target_of
 from vitlctl.config.schema import VitlConfig
 from vitlctl.core.trajectory import Trajectory
 from vitlctl.frames import Pose
@@ -162,7 +162,8 @@ def build_nodes(cfg: VitlConfig, graph: Graph, dt_s: float, names: list[str] | N
         hardware = build(cfg.hardware, vehicle=vehicle, ship=ship, dt_s=dt_s, substeps=substeps, start_xyz=start,
                          yaw_rad=trajectory.yaw_rad, seed=cfg.seed).nodes()
     makers = {
-        "mission": lambda: MissionNode(cfg.mission, trajectory, dt_s, vehicle.gear_height),
+        "mission": lambda: MissionNode(cfg.mission, trajectory, dt_s, vehicle.gear_height,
+                                       wait_for_fix="dkf" in getattr(target_of(cfg.estimator), "publishes", ())),
         "perception": lambda: build(cfg.perception, scheduling=cfg.scheduling, vehicle=vehicle, camera=camera,
                                     renderer=cfg.renderer, rng=component_rng(cfg.seed, "perception"), period_s=dt_s),
         "estimator": lambda: build(cfg.estimator, vehicle=vehicle, ship=ship, period_s=dt_s, camera=camera),

@@ -27,15 +27,31 @@ def plan(cfg: MissionConfig, gear_height_m: float) -> Trajectory:
     )
 
 
+ACCEPTED_FIX = ("init", "applied", "reset")  # filter outcomes of a fix it took
+
+
 class MissionNode(Node):
-    """Samples the trajectory on its tick grid once, then publishes one sample per tick."""
+    """Samples the trajectory on its tick grid once, then publishes one sample per tick.
+
+    With ``wait_for_fix`` (the estimator fuses vision fixes) it arms only once the
+    filter has accepted a fix and ``arm_after_fix_s`` has passed since: until then it
+    holds the last moment of the idle phase on the deck, and the rest of the
+    mission follows that much later (``t_offset``, the mission's clock behind the
+    flight's).
+    """
 
     name = "mission"
-    subscribes = ("failsafe",)
+    subscribes = ("failsafe", "dkf")
+    optional = ("dkf",)  # only a vision-fusing estimator publishes it
     publishes = ("desired", "events")
 
-    def __init__(self, cfg: MissionConfig, trajectory: Trajectory, period_s: float, gear_height_m: float = 0.0):
+    def __init__(self, cfg: MissionConfig, trajectory: Trajectory, period_s: float, gear_height_m: float = 0.0,
+                 wait_for_fix: bool = False):
         self.cfg = cfg
+        self.armed = not wait_for_fix
+        self.first_fix_t = float("nan")  # filter time of the first accepted fix
+        self.t_offset = 0.0  # how long the take-off waited for a fix
+        self._waiting_said = False
         self.period_s = period_s
         self.gear_height_m = gear_height_m
         self._b1 = np.array([np.cos(trajectory.yaw_rad), np.sin(trajectory.yaw_rad), 0.0])
@@ -56,23 +72,47 @@ class MissionNode(Node):
         """Finish the current move, hover, land there (thread-safe: a flag read on the next tick)."""
         self._land_requested = True
 
-    def on_message(self, topic: str, msg: Event, t: float) -> None:
+    def on_message(self, topic: str, msg, t: float) -> None:
+        if topic == "dkf":
+            if msg.status in ACCEPTED_FIX and self.first_fix_t != self.first_fix_t:
+                self.first_fix_t = float(msg.t_handled)
+            return
         if self.failsafe is None and self._stop_requested is None:
             self._stop_requested = msg  # a failsafe: stop where it is and land (on the next tick)
 
+    def _arm(self, t: float, bus: Bus) -> None:
+        """Arm once the filter has had a fix for arm_after_fix_s; until then hold the end of the idle phase."""
+        fixed = self.first_fix_t == self.first_fix_t
+        if fixed and t >= self.first_fix_t + self.cfg.arm_after_fix_s:
+            self.armed = True
+            bus.publish("events", Event(t, "armed", f"first fix accepted at {self.first_fix_t:.2f} s"
+                                                    + (f"; take-off {self.t_offset:.2f} s later than planned"
+                                                       if self.t_offset > 0 else "")))
+            return
+        hold = max(0.0, self.cfg.idle_s - self.period_s)  # the last idle sample: on the deck, rotors off
+        if t - self.t_offset > hold:
+            self.t_offset = t - hold
+            if not self._waiting_said:
+                self._waiting_said = True
+                bus.publish("events", Event(t, "waiting_for_fix", "no take-off before the filter has accepted a fix "
+                                                                  f"(and {self.cfg.arm_after_fix_s:g} s since)"))
+
     def tick(self, t: float, bus: Bus) -> None:
+        if not self.armed:
+            self._arm(t, bus)
+        t_flight, t = t, t - self.t_offset  # t: the mission's clock
         if self._stop_requested is not None:
             self.failsafe, self._stop_requested = self._stop_requested, None
             self._land_requested = False
             self._use(stop_and_land(self.trajectory, t, self.cfg.climb_speed_mps, self.cfg.accel_limit_mps2,
                                     self.gear_height_m, land_push_m=self.cfg.land_push_m))
-            bus.publish("events", Event(t, "failsafe_landing", f"{self.failsafe.kind}: stopping after {self.phase}, "
+            bus.publish("events", Event(t_flight, "failsafe_landing", f"{self.failsafe.kind}: stopping after {self.phase}, "
                                                                f"landing there"))
         if self._land_requested:
             self._land_requested = False
             self._use(land_after(self.trajectory, t, self.cfg.climb_speed_mps, self.cfg.accel_limit_mps2,
                                  self.gear_height_m, land_push_m=self.cfg.land_push_m))
-            bus.publish("events", Event(t, "land_requested", f"landing after {self.phase}"))
+            bus.publish("events", Event(t_flight, "land_requested", f"landing after {self.phase}"))
         k = min(int(round(t / self.period_s)), len(self._grid.t) - 1)
         g = self._grid
         if abs(g.t[k] - t) > 1e-9:
@@ -80,15 +120,15 @@ class MissionNode(Node):
             k = 0
         phase = self._names[int(g.phase_index[k])]
         if phase != self.phase:
-            bus.publish("events", Event(t, "phase", f"{self.phase} -> {phase}"))
+            bus.publish("events", Event(t_flight, "phase", f"{self.phase} -> {phase}"))
             self.phase = phase
         bus.publish(
             "desired",
-            Desired(t, g.pos[k], g.vel[k], g.acc[k], g.jerk[k], g.snap[k], self._b1, self.phase),
+            Desired(t_flight, g.pos[k], g.vel[k], g.acc[k], g.jerk[k], g.snap[k], self._b1, self.phase),
         )
 
     def complete(self, t: float) -> bool:
-        return t >= self.end_s
+        return t - self.t_offset >= self.end_s
 
     def end_reason(self, t: float) -> str | None:
         """The stop reason once the (possibly re-planned) mission has ended: a failsafe's landing or the mission's."""
