@@ -107,16 +107,17 @@ class McapWriter:
         self._log[topic] = ch.base.log  # the SDK's native log(bytes, log_time): no Python wrapper per message
         self.counts[topic] = 0
 
-    def write(self, topic: str, log_ns: int, data: bytes) -> None:
+    def write(self, topic: str, log_ns: int, data: bytes, obj: dict | None = None) -> None:
+        """One JSON message (``obj``: the same, decoded, where the caller has it)."""
         self._log[topic](data, log_ns)
         self.counts[topic] += 1
         if self._viz_period is not None and topic in _VIZ_FRAMES:
-            self._viz(topic, log_ns, data)
+            self._viz(topic, log_ns, data, obj)
 
-    def _viz(self, topic: str, log_ns: int, data: bytes) -> None:
+    def _viz(self, topic: str, log_ns: int, data: bytes, obj: dict | None) -> None:
         if log_ns < self._viz_next.get(topic, -1):
             return
-        msg = orjson.loads(data)
+        msg = obj if obj is not None else orjson.loads(data)
         t = float(msg["t"])
         self._viz_next[topic] = log_ns + int((self._viz_period - 1e-6) * _NS)
         q = so3.to_quat(np.ascontiguousarray(msg["R"], dtype=float))  # w, x, y, z
@@ -193,12 +194,18 @@ class McapWriterTap:
 
 # A batch is a byte string of frames: header (channel id, log ns, payload
 # length) + payload.  Channel id 0xFFFF announces a channel; its payload is
-# JSON [channel id, topic, type name, schema].
+# JSON [channel id, topic, type name, schema].  Channel id 0xFFFD carries many
+# messages at once: n (uint32), n channel ids (uint16), n log times (int64 ns),
+# then one JSON array of the n messages (the flight's loop encodes them in one
+# orjson call; the writer splits the array into one JSON message each).
 _HEADER = struct.Struct("<HqI")
 _ANNOUNCE = 0xFFFF
 _JPEG = 0xFFFE  # payload: float64 capture time + JPEG bytes (a rendered frame for /camera/compressed)
+_MANY = 0xFFFD
 _T = struct.Struct("<d")
+_N = struct.Struct("<I")
 _FLUSH_FRAMES = 256  # header + payload frames per batch: small batches stay in cache
+_MANY_AT = 256  # 200 Hz messages encoded together (one orjson call: a third of the cost of one call each)
 
 
 def _writer_main(path: str, viz_rate_hz: float, conn, flight_end) -> None:
@@ -228,7 +235,13 @@ def _writer_main(path: str, viz_rate_hz: float, conn, flight_end) -> None:
                 off += hsize
                 payload = buf[off : off + n]
                 off += n
-                if cid == _ANNOUNCE:
+                if cid == _MANY:
+                    (n,) = _N.unpack_from(payload)
+                    cids = np.frombuffer(payload, dtype="<u2", count=n, offset=_N.size)
+                    stamps = np.frombuffer(payload, dtype="<i8", count=n, offset=_N.size + 2 * n)
+                    for c, ns, obj in zip(cids.tolist(), stamps.tolist(), orjson.loads(payload[_N.size + 10 * n :])):
+                        writer.write(topics[c], ns, orjson.dumps(obj), obj)
+                elif cid == _ANNOUNCE:
                     num, topic, type_name, schema = orjson.loads(payload)
                     topics[num] = topic
                     writer.add_channel(topic, type_name, schema.encode())
@@ -272,26 +285,41 @@ class McapRecorder:
             self._proc.join(timeout=5)
             raise RecordingError(detail)
         self._frames: list[bytes] = []
+        self._many: list[tuple[int, float, Any]] = []  # 200 Hz messages waiting to be encoded together
         self._ids: dict[str, int] = {}
         self._plain: dict[str, int] = {}  # topics whose messages go out as JSON as they are
         self.counts: dict[str, int] = {}
         self._closed = False
 
     def __call__(self, topic: str, msg: Any, t_arrival: float) -> None:
-        # The 200 Hz path: one dict lookup, one orjson call, one struct pack, two appends.
+        # The 200 Hz path: one dict lookup and one append; _MANY_AT messages are encoded in one orjson call.
         cid = self._plain.get(topic)
         if cid is not None:
-            data = orjson.dumps(msg, option=_JSON_OPTS)
-            frames = self._frames
-            frames.append(_HEADER.pack(cid, int(t_arrival * _NS), len(data)))
-            frames.append(data)
-            if len(frames) >= _FLUSH_FRAMES:
+            many = self._many
+            many.append((cid, t_arrival, msg))
+            if len(many) >= _MANY_AT:
+                self._pack_many()
                 self._send()
             return
         self._slow(topic, msg, t_arrival)
 
+    def _pack_many(self) -> None:
+        """The waiting 200 Hz messages as one frame (ids, stamps, one JSON array)."""
+        many = self._many
+        if not many:
+            return
+        n = len(many)
+        ids = np.fromiter((m[0] for m in many), dtype="<u2", count=n)
+        stamps = (np.fromiter((m[1] for m in many), dtype=np.float64, count=n) * _NS).astype("<i8")
+        np.maximum(stamps, 0, out=stamps)
+        payload = b"".join((_N.pack(n), ids.tobytes(), stamps.tobytes(),
+                            orjson.dumps([m[2] for m in many], option=_JSON_OPTS)))
+        self._frames += (_HEADER.pack(_MANY, 0, len(payload)), payload)
+        self._many = []
+
     def _slow(self, topic: str, msg: Any, t_arrival: float) -> None:
         """First message of a topic (announce its channel), and images."""
+        self._pack_many()  # what came before goes first
         is_image = type(msg).__name__ == "Image"
         cid = self._ids.get(topic)
         if cid is None:
@@ -337,6 +365,7 @@ class McapRecorder:
         if self._closed:
             return self.counts
         self._closed = True
+        self._pack_many()
         if self._frames:
             self._send()
         self._conn.send_bytes(b"")
