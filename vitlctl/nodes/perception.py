@@ -120,12 +120,19 @@ class FrameEstimator(Protocol):
     def estimate(self, t: float, instance: int, p_sc: np.ndarray, r_sc: np.ndarray,
                  pixels: np.ndarray | None) -> PoseMeasurement | None: ...
 
+    def warm_up(self) -> None:
+        """Before a real-time instance's clock starts: run what the first frame would pay for (a network's
+        first inference), counting nothing."""
+
 
 class OracleEstimator:
     """The true camera pose plus the oracle's error model (``oracle_fix``)."""
 
     needs_pixels = False
     emulated = True
+
+    def warm_up(self) -> None:
+        """Nothing to load."""
 
     def __init__(self, cfg: OraclePerceptionConfig, rng: np.random.Generator):
         self.cfg = cfg

@@ -52,6 +52,13 @@ class TnnmoFrameEstimator:
     def estimate(self, t, instance, p_sc, r_sc, pixels) -> PoseMeasurement | None:
         return self.estimator.estimate(pixels, t, instance)
 
+    def warm_up(self) -> None:
+        """Two inferences on a grey frame (the first one sets up torch's kernels: seconds on a CPU)."""
+        h, w = self.estimator.image_size
+        grey = np.full((h, w, 3), 128, np.uint8)
+        for _ in range(2):
+            self.estimator.network(grey)
+
     def summary(self) -> dict:
         return self.estimator.summary()
 

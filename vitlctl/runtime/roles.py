@@ -213,6 +213,7 @@ def run_ground(spec: ProcessSpec) -> None:
     mocap = Subscriber(ctx, _writer_endpoints(spec, "mocap"), ["mocap"], keys)
     rng = component_rng(cfg.seed, "ground-render")
     renderer.render(cam.pose_in_ship(Pose(np.eye(3), np.array([0.0, 0.0, 1.0]))))  # compile and warm up
+    _freeze_garbage()
     clock = _Clock(_wait_for_start(pub, control, spec.name))
     latest = None
     scripted = None
@@ -275,6 +276,7 @@ def run_instance(spec: ProcessSpec) -> None:
     rt = cfg.runtime
     k = spec.instance
     estimator = make_instance_estimator(cfg, k)
+    _freeze_garbage()
     grounds = [e for name, e in spec.endpoints.items() if name == _ground_process(spec)]
     images = Subscriber(ctx, grounds, [f"image.{k}"], keys)
     clock = _Clock(spec.t0) if spec.t0 > 0 else _Clock(_wait_for_start(pub, control, spec.name))
@@ -323,6 +325,7 @@ def make_instance_estimator(cfg, instance: int):
     est = target_of(pc).make_estimator(pc, Camera.from_config(cfg.camera), rng)
     if "torch" in sys.modules:  # a learned estimator: each instance gets the runtime's intra-op threads
         sys.modules["torch"].set_num_threads(cfg.runtime.torch_threads)
+    est.warm_up()  # before the clock starts, not on the flight's first frame
 
     def estimate(img):
         t_end = time.perf_counter()
