@@ -1,4 +1,5 @@
-"""The TNN-MO network and its training loop: shapes, loss decrease on a fixed batch, exact resume."""
+"""The TNN-MO network and its training loop: shapes, loss decrease on a fixed batch, exact resume, Gaussian-renderer
+data mixed into the batches, fine-tuning from a checkpoint."""
 
 import numpy as np
 import pytest
@@ -6,7 +7,15 @@ import torch
 
 from vitlctl.perception.data import TRAIN_ENVELOPE, CacheSpec, build_cache, downsample
 from vitlctl.perception.model import PAPER_SIZE, ResNet, Tnnmo, TnnmoModelConfig, sine_position_encoding
-from vitlctl.perception.train import TrainConfig, loss_terms, make_batch, train
+from vitlctl.perception.train import (
+    TrainConfig,
+    export_weights,
+    gaussian_count,
+    loss_terms,
+    make_batch,
+    sample_batch,
+    train,
+)
 
 TINY = TnnmoModelConfig(backbone_depth=18, width=0.125, input_downsample=4, d_model=32, n_heads=2, encoder_layers=1,
                         decoder_layers=1, ffn_dim=64, refine_channels=16, refine_hidden=32)
@@ -109,3 +118,71 @@ def test_resume_restores_step_optimizer_and_gives_the_same_weights(tiny_cache, t
     for sa, sb in zip(a["optimizer"]["state"].values(), b["optimizer"]["state"].values()):
         assert torch.allclose(sa["exp_avg"], sb["exp_avg"], atol=1e-7)
     assert (tmp_path / "broken" / "val.csv").exists() and (tmp_path / "broken" / "val.png").exists()
+
+
+@pytest.fixture(scope="module")
+def tiny_gaussian_cache(tmp_path_factory):
+    """The first frames of ``tiny_cache``'s data set (same seed, same poses), rendered by the Gaussian renderer."""
+    root = tmp_path_factory.mktemp("gcache")
+    return build_cache(CacheSpec(n=3, seed=77, factor=4, envelope=TRAIN_ENVELOPE, renderer="gaussian"), root=root,
+                       workers=1)
+
+
+def test_a_gaussian_spec_renders_with_the_gaussian_renderer(tiny_cache, tiny_gaussian_cache):
+    from vitlctl.perception import data
+    from vitlctl.render.gaussian import GaussianRenderer
+
+    mesh = CacheSpec(n=3, seed=77, factor=4, envelope=TRAIN_ENVELOPE)
+    gauss = CacheSpec(n=3, seed=77, factor=4, envelope=TRAIN_ENVELOPE, renderer="gaussian")
+    assert mesh.key() != gauss.key() and gauss.key().startswith("gaussian-") and mesh.key().startswith("n3-")
+    with pytest.raises(ValueError):
+        CacheSpec(n=3, seed=77, factor=4, envelope=TRAIN_ENVELOPE, renderer="raytracer")
+    # same poses and keypoints as the mesh frames of the seed, other pixels
+    np.testing.assert_allclose(tiny_gaussian_cache.T_SC, tiny_cache.T_SC[:3])
+    np.testing.assert_array_equal(tiny_gaussian_cache.visible, tiny_cache.visible[:3])
+    g = np.asarray(tiny_gaussian_cache.images, np.float32)
+    m = np.asarray(tiny_cache.images[:3], np.float32)
+    assert g.shape == m.shape == (3, 120, 160, 3)
+    assert np.abs(g - m).mean() > 2.0
+    # and they are what the Gaussian renderer gives for those frames
+    renderer = data._RENDERERS["gaussian"]
+    assert isinstance(renderer, GaussianRenderer)
+    again = data.render_sample(renderer, TRAIN_ENVELOPE, 77, 1, 4).image.astype(np.float32)
+    assert np.abs(again - g[1]).max() <= 1.0
+
+
+def test_the_mix_samples_both_caches_in_proportion(tiny_cache, tiny_gaussian_cache):
+    rng = np.random.default_rng(0)
+    counts = [gaussian_count(16, 0.3, rng) for _ in range(2000)]
+    assert set(counts) == {4, 5} and abs(np.mean(counts) - 4.8) < 0.1
+    assert gaussian_count(16, 0.5, np.random.default_rng(0)) == 8
+    b = sample_batch(np.random.default_rng(1), 4, tiny_cache, tiny_gaussian_cache, 0.5)
+    assert b.images.shape == (4, 3, 120, 160)
+    imgs = b.images.permute(0, 2, 3, 1).numpy()
+
+    def hits(cache):
+        return sum(any(np.array_equal(im, np.asarray(c, np.float32)) for c in cache.images) for im in imgs)
+
+    assert hits(tiny_cache) == 2 and hits(tiny_gaussian_cache) == 2
+    # no Gaussian share: the same draws as the mesh-only loop
+    a = sample_batch(np.random.default_rng(2), 4, tiny_cache, tiny_gaussian_cache, 0.0)
+    ref = make_batch(tiny_cache, np.random.default_rng(2).choice(len(tiny_cache), 4, replace=False))
+    assert torch.equal(a.images, ref.images)
+
+
+def test_mixed_training_validates_both_renderers_and_fine_tunes_from_a_checkpoint(tiny_cache, tiny_gaussian_cache,
+                                                                                   tmp_path):
+    caches = (tiny_cache, tiny_cache, tiny_gaussian_cache, tiny_gaussian_cache)
+    row = train(_cfg(steps=2, gaussian_fraction=0.5), tmp_path / "mix", caches=caches, progress=False,
+                log=lambda m: None)
+    assert "kp_err_px_median" in row and "gaussian_kp_err_px_median" in row
+    weights = export_weights(tmp_path / "mix" / "checkpoints" / "last.pt", tmp_path / "w.pt")
+    # fine-tune: the run starts from those weights (a vanishing learning rate keeps them) with its own step count
+    cfg = _cfg(steps=1, lr=1e-12, init=str(weights), model=TnnmoModelConfig())
+    train(cfg, tmp_path / "tuned", caches=caches[:2], progress=False, log=lambda m: None)
+    ck = torch.load(tmp_path / "tuned" / "checkpoints" / "last.pt", weights_only=False)
+    ref = torch.load(weights, weights_only=False)
+    assert ck["step"] == 1 and ck["model_config"] == ref["model_config"]
+    for k, v in ref["state_dict"].items():
+        if v.is_floating_point() and "running_" not in k:  # parameters (a train-mode step moves BN statistics)
+            assert torch.allclose(ck["model"][k].float(), v.float(), atol=1e-6), k

@@ -37,6 +37,15 @@ def train_cmd(
     width: float = typer.Option(0.5, help="ResNet channel multiplier."),
     d_model: int = typer.Option(128, help="Transformer width."),
     layers: int = typer.Option(2, help="Encoder and decoder layers (each)."),
+    gaussian_fraction: float = typer.Option(0.0, help="Share of every batch rendered by the Gaussian-splatting "
+                                            "renderer (renderer=gaussian, a cache of its own); 0: mesh frames only."),
+    n_train_gaussian: int = typer.Option(3000, help="Rendered Gaussian-renderer training frames (with "
+                                         "--gaussian-fraction > 0; validation: 200 frames)."),
+    gaussian_seed: int = typer.Option(101, help="Seed of the Gaussian-renderer training frames (validation uses "
+                                      "gaussian_seed + 1)."),
+    init: Path = typer.Option(None, help="Fine-tune: start from this checkpoint's weights and architecture (training "
+                              "or inference checkpoint, e.g. checkpoints/tnnmo_cpu.pt) with a fresh optimiser and "
+                              "schedule; --depth/--width/--d-model/--layers are then the checkpoint's."),
     ship_to: Path = typer.Option(None, help="Also write the EMA weights as an inference checkpoint here."),
 ):
     """Train TNN-MO on the project's own renders (seeded, resumable, validation curve in the run folder)."""
@@ -51,6 +60,14 @@ def train_cmd(
         _fail(f"--depth: must be 18, 34 or 50, got {depth}")
     if lr <= 0 or width <= 0 or max_minutes < 0:
         _fail("--lr and --width must be > 0, --max-minutes >= 0")
+    if not 0.0 <= gaussian_fraction <= 1.0:
+        _fail(f"--gaussian-fraction: must be in [0, 1], got {gaussian_fraction}")
+    if n_train_gaussian <= 0:
+        _fail(f"--n-train-gaussian: must be > 0, got {n_train_gaussian}")
+    if init is not None and resume is not None:
+        _fail("--init and --resume: give one of them (a resumed run keeps its own weights)")
+    if init is not None and not Path(init).is_file():
+        _fail(f"--init: {init}: no such checkpoint")
     run_dir = Path(out) if out else (Path(resume) if resume and Path(resume).is_dir() else default_run_dir())
     cfg = None
     if resume is None:
@@ -58,7 +75,9 @@ def train_cmd(
                                  decoder_layers=layers, n_heads=max(1, d_model // 32), ffn_dim=4 * d_model)
         cfg = TrainConfig(steps=steps, batch_size=batch_size, lr=lr, n_train=n_train, seed=seed, train_seed=data_seed,
                           val_seed=data_seed + 1, checkpoint_every=checkpoint_every, keep_every=keep_every,
-                          val_every=val_every, threads=threads, bf16=bf16, max_minutes=max_minutes, model=model)
+                          val_every=val_every, threads=threads, bf16=bf16, max_minutes=max_minutes, model=model,
+                          gaussian_fraction=gaussian_fraction, n_train_gaussian=n_train_gaussian,
+                          gaussian_seed=gaussian_seed, init=str(init) if init else "")
     try:
         row = train(cfg, run_dir, resume=resume, log=lambda m: console.print(m, highlight=False))
     except FileNotFoundError as exc:

@@ -1,4 +1,5 @@
-"""Training and evaluation data for TNN-MO: camera poses over the mission envelope, rendered by the mesh renderer.
+"""Training and evaluation data for TNN-MO: camera poses over the mission envelope, rendered by the mesh or the
+3D Gaussian Splatting renderer.
 
 Frames follow ``vitlctl.frames``.  A sample is one camera frame rendered from a
 body pose ``T_SB`` (the camera sits at ``T_SB * T_BC`` with the renderer
@@ -6,7 +7,10 @@ camera's extrinsic) with domain randomisation, together with every keypoint's
 pixel (full 640x480 resolution, (0, 0) the centre of the top-left pixel) and
 visibility.  Frame ``i`` of a data set with seed ``s`` is drawn from
 ``numpy.random.default_rng([s, i])``, so any frame can be re-rendered on its
-own and a cache can be filled by several processes.
+own and a cache can be filled by several processes.  A data set names its
+renderer (``CacheSpec.renderer``: ``"mesh"`` or ``"gaussian"``, the keys of
+``vitlctl.config.renderer.SCHEMAS``), built with that option's default config
+(the Gaussian one: the procedural ship as ``procedural_gaussians`` splats).
 
 The cache (``runs/cache/perception/<key>/``, git-ignored) stores the frames
 already reduced to the network's input resolution with the same 2x2 area
@@ -126,9 +130,14 @@ def render_sample(renderer, env: PoseEnvelope, seed: int, index: int, factor: in
 # --------------------------------------------------------------------------- the on-disk cache
 
 
+RENDERERS = ("mesh", "gaussian")
+"""Renderers a data set can come from (options of the ``renderer`` group, each with its default config)."""
+
+
 @dataclass(frozen=True)
 class CacheSpec:
-    """What a cached data set holds: ``n`` frames of seed ``seed`` from ``envelope`` at 1/``factor`` resolution."""
+    """What a cached data set holds: ``n`` frames of seed ``seed`` from ``envelope`` at 1/``factor`` resolution,
+    rendered by ``renderer`` (one of ``RENDERERS``, with that option's default config)."""
 
     n: int
     seed: int
@@ -137,10 +146,33 @@ class CacheSpec:
     width_px: int = 640
     height_px: int = 480
     version: int = 1
+    renderer: str = "mesh"
+
+    def __post_init__(self):
+        if self.renderer not in RENDERERS:
+            raise ValueError(f"CacheSpec.renderer: one of {', '.join(RENDERERS)}, got {self.renderer!r}")
 
     def key(self) -> str:
-        blob = json.dumps(asdict(self), sort_keys=True).encode()
-        return f"n{self.n}-s{self.seed}-f{self.factor}-" + hashlib.sha1(blob).hexdigest()[:10]
+        """Folder name: a mesh data set keeps the key it had before specs named their renderer."""
+        d = asdict(self)
+        tag = ""
+        if self.renderer == "mesh":
+            del d["renderer"]
+        else:
+            tag = f"{self.renderer}-"
+        blob = json.dumps(d, sort_keys=True).encode()
+        return f"{tag}n{self.n}-s{self.seed}-f{self.factor}-" + hashlib.sha1(blob).hexdigest()[:10]
+
+
+def make_renderer(name: str):
+    """A renderer for data sets: option ``name`` of the ``renderer`` group with its default config."""
+    from vitlctl.config import target_of
+    from vitlctl.config.renderer import SCHEMAS
+
+    if name not in RENDERERS:
+        raise ValueError(f"renderer: one of {', '.join(RENDERERS)}, got {name!r}")
+    cfg = SCHEMAS[name]()
+    return target_of(cfg)(cfg)
 
 
 class FrameCache:
@@ -164,24 +196,27 @@ def _fill(folder: str, spec_json: str, start: int, stop: int) -> None:
     """Worker: render frames [start, stop) into the open-memmap files of ``folder``."""
     import numba
 
-    from vitlctl.config.renderer import MeshRendererConfig
-    from vitlctl.render.mesh import MeshRenderer
-
     # One render thread per worker (the workers are the parallelism).  Set per call, not through the
     # environment: NUMBA_NUM_THREADS cannot change once numba's threads run in this process.
     prev = numba.get_num_threads()
     numba.set_num_threads(1)
     try:
-        _fill_frames(folder, spec_json, start, stop, MeshRenderer, MeshRendererConfig)
+        _fill_frames(folder, spec_json, start, stop)
     finally:
         numba.set_num_threads(prev)
 
 
-def _fill_frames(folder, spec_json, start, stop, MeshRenderer, MeshRendererConfig) -> None:
+_RENDERERS: dict[str, object] = {}
+"""This process's renderer of each kind, kept across chunks (the Gaussian one builds 200k splats first)."""
 
+
+def _fill_frames(folder, spec_json, start, stop) -> None:
     d = json.loads(spec_json)
     env = PoseEnvelope(**{k: tuple(v) if isinstance(v, list) else v for k, v in d["envelope"].items()})
-    renderer = MeshRenderer(MeshRendererConfig())
+    name = d.get("renderer", "mesh")
+    if name not in _RENDERERS:
+        _RENDERERS[name] = make_renderer(name)
+    renderer = _RENDERERS[name]
     f = Path(folder)
     arrays = {name: np.load(f / f"{name}.npy", mmap_mode="r+") for name in FrameCache.FIELDS}
     for i in range(start, stop):
@@ -215,7 +250,7 @@ def build_cache(spec: CacheSpec, root: Path = Path("runs/cache/perception"), wor
               "depth": ((spec.n, N_COMPONENTS, N_KEYPOINTS), np.float32), "T_SC": ((spec.n, 4, 4), np.float64)}
     for name, (shape, dtype) in shapes.items():
         np.lib.format.open_memmap(folder / f"{name}.npy", mode="w+", dtype=dtype, shape=shape).flush()
-    chunk = 250
+    chunk = min(250, max(1, -(-spec.n // (4 * max(workers, 1)))))  # small sets still spread over the workers
     bounds = [(a, min(a + chunk, spec.n)) for a in range(0, spec.n, chunk)]
     spec_json = json.dumps(asdict(spec))
     done = 0

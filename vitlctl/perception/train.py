@@ -4,7 +4,12 @@ Data: frames rendered by the mesh renderer with domain randomisation from body
 poses over ``data.TRAIN_ENVELOPE`` (the outback leg and beyond), pre-rendered
 once into a memory-mapped cache under ``runs/cache/perception/`` (the mesh
 renderer is fast, but the two cores are better spent on the network), plus a
-separate validation set (another seed).  Training is seeded and resumable: a
+separate validation set (another seed).  ``gaussian_fraction`` > 0 mixes in
+frames of the 3D Gaussian Splatting renderer (``renderer=gaussian``: a second
+cache with its own data seed, validated on its own set too): that share of
+every batch comes from it.  ``init`` starts from another checkpoint's weights
+(and its architecture) with a fresh optimiser and schedule: fine-tuning.
+Training is seeded and resumable: a
 checkpoint holds the weights, their exponential moving average (EMA, what is
 validated and shipped), the optimiser, the step and the RNG states.
 
@@ -65,6 +70,11 @@ class TrainConfig:
     occluded_weight: float = 0.3
     max_minutes: float = 0.0  # wall-clock budget: the schedule follows whichever of steps and time runs out first
     keep_every: int = 0  # also keep checkpoints/step_NNNNNN.pt every this many steps (0: only last.pt)
+    gaussian_fraction: float = 0.0  # share of every batch rendered by the Gaussian renderer (0: mesh frames only)
+    n_train_gaussian: int = 3000
+    n_val_gaussian: int = 200
+    gaussian_seed: int = 101  # seed of the Gaussian training frames; their validation set uses gaussian_seed + 1
+    init: str = ""  # checkpoint (training or inference) whose weights and architecture the run starts from
     model: TnnmoModelConfig = field(default_factory=TnnmoModelConfig)
 
     @staticmethod
@@ -103,6 +113,36 @@ def make_batch(cache: FrameCache, idx: np.ndarray, occluded_weight: float = 0.3)
     presence = np.concatenate([present, ~present.any(-1, keepdims=True)], axis=-1)
     f = lambda a: torch.from_numpy(np.ascontiguousarray(a)).float()  # noqa: E731
     return Batch(img, f(uv_n), f(w), f(vis), f(presence))
+
+
+def concat_batches(batches: list[Batch]) -> Batch:
+    """One batch of the frames of several (same input resolution)."""
+    if len(batches) == 1:
+        return batches[0]
+    return Batch(*(torch.cat([getattr(b, f) for b in batches]) for f in Batch.__dataclass_fields__))
+
+
+def gaussian_count(batch_size: int, fraction: float, rng: np.random.Generator) -> int:
+    """How many of a batch's frames come from the Gaussian cache: ``fraction * batch_size``, its fractional part
+    rounded up with that probability (so the mean share is exact).  Draws nothing when the product is whole."""
+    x = fraction * batch_size
+    k = math.floor(x)
+    if x > k and rng.random() < x - k:
+        k += 1
+    return min(k, batch_size)
+
+
+def sample_batch(rng: np.random.Generator, batch_size: int, mesh: FrameCache, gaussian: FrameCache | None = None,
+                 gaussian_fraction: float = 0.0, occluded_weight: float = 0.3) -> Batch:
+    """A training batch: ``gaussian_count`` frames drawn from ``gaussian`` and the rest from ``mesh`` (each without
+    replacement); with no Gaussian cache or fraction, exactly the draws of the mesh-only loop."""
+    k = gaussian_count(batch_size, gaussian_fraction, rng) if gaussian is not None else 0
+    parts = []
+    if batch_size - k > 0:
+        parts.append(make_batch(mesh, rng.choice(len(mesh), batch_size - k, replace=False), occluded_weight))
+    if k > 0:
+        parts.append(make_batch(gaussian, rng.choice(len(gaussian), k, replace=False), occluded_weight))
+    return concat_batches(parts)
 
 
 def loss_terms(out: dict, batch: Batch) -> dict[str, torch.Tensor]:
@@ -212,6 +252,10 @@ def plot_history(history: list[dict], path: Path) -> None:
     fig, ax = plt.subplots(1, 2, figsize=(11, 4))
     ax[0].plot(steps, [h["kp_err_px_median"] for h in rows], label="median (visible)")
     ax[0].plot(steps, [h["kp_err_px_p90"] for h in rows], label="90th percentile")
+    if any("gaussian_kp_err_px_median" in h for h in rows):
+        g = [h for h in rows if "gaussian_kp_err_px_median" in h]
+        ax[0].plot([h["step"] for h in g], [h["gaussian_kp_err_px_median"] for h in g], label="median, Gaussian frames")
+        ax[0].plot([h["step"] for h in g], [h["gaussian_kp_err_px_p90"] for h in g], label="90th pct, Gaussian frames")
     ax[0].set_yscale("log")
     ax[0].set_xlabel("step")
     ax[0].set_ylabel("keypoint error [px at 640x480]")
@@ -277,8 +321,9 @@ def train(cfg: TrainConfig | None, run_dir: Path, resume: Path | None = None, ca
           progress: bool = True, log=print, stop_after: int = 0) -> dict:
     """Train (or resume) into ``run_dir``; returns the last validation row.
 
-    ``caches`` = (train, val) ``FrameCache`` objects to use instead of building
-    them from ``cfg`` (tests); ``stop_after`` > 0 stops (with a checkpoint) at
+    ``caches`` = (train, val) ``FrameCache`` objects, or (train, val,
+    gaussian_train, gaussian_val) with ``gaussian_fraction`` > 0, to use instead
+    of building them from ``cfg`` (tests); ``stop_after`` > 0 stops (with a checkpoint) at
     that step as an interruption would; with ``resume`` and no ``cfg`` the
     checkpoint's config is used.
     """
@@ -291,6 +336,15 @@ def train(cfg: TrainConfig | None, run_dir: Path, resume: Path | None = None, ca
         cfg.model = TnnmoModelConfig.from_dict(ck["model_config"])
     elif cfg is None:
         cfg = TrainConfig()
+    init = None
+    if ck is None and cfg.init:
+        init_path = Path(cfg.init)
+        if not init_path.exists():
+            raise FileNotFoundError(f"{init_path}: no checkpoint to start from")
+        init = torch.load(init_path, map_location="cpu", weights_only=False)
+        cfg.model = TnnmoModelConfig.from_dict(init["model_config"])
+    if not 0.0 <= cfg.gaussian_fraction <= 1.0:
+        raise ValueError(f"gaussian_fraction: must be in [0, 1], got {cfg.gaussian_fraction}")
     torch.set_num_threads(max(1, cfg.threads))
     (run_dir / "train_config.json").write_text(json.dumps(asdict(cfg), indent=2))
     torch.manual_seed(cfg.seed)
@@ -299,8 +353,18 @@ def train(cfg: TrainConfig | None, run_dir: Path, resume: Path | None = None, ca
         log("preparing the rendered data (cached under runs/cache/perception) ...")
         train_cache = build_cache(CacheSpec(cfg.n_train, cfg.train_seed, cfg.model.input_downsample, TRAIN_ENVELOPE))
         val_cache = build_cache(CacheSpec(cfg.n_val, cfg.val_seed, cfg.model.input_downsample, TRAIN_ENVELOPE))
+        gtrain_cache = gval_cache = None
+        if cfg.gaussian_fraction > 0:
+            log("preparing the Gaussian-renderer frames ...")
+            f = cfg.model.input_downsample
+            gtrain_cache = build_cache(CacheSpec(cfg.n_train_gaussian, cfg.gaussian_seed, f, TRAIN_ENVELOPE,
+                                                 renderer="gaussian"))
+            gval_cache = build_cache(CacheSpec(cfg.n_val_gaussian, cfg.gaussian_seed + 1, f, TRAIN_ENVELOPE,
+                                               renderer="gaussian"))
     else:
-        train_cache, val_cache = caches
+        train_cache, val_cache, gtrain_cache, gval_cache = (tuple(caches) + (None, None))[:4]
+    if cfg.gaussian_fraction > 0 and gtrain_cache is None:
+        raise ValueError("gaussian_fraction > 0 needs a Gaussian training cache")
     model = Tnnmo(cfg.model)
     ema = Tnnmo(cfg.model)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
@@ -318,11 +382,17 @@ def train(cfg: TrainConfig | None, run_dir: Path, resume: Path | None = None, ca
         elapsed0 = float(ck.get("elapsed_s", 0.0))
         log(f"resumed at step {step}")
     else:
+        if init is not None:
+            state = init.get("state_dict") or init["ema"]
+            model.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in state.items()})
+            log(f"initialised from {cfg.init} (step {init.get('step', '?')})")
         ema.load_state_dict(model.state_dict())
     for p in ema.parameters():
         p.requires_grad_(False)
     log(f"TNN-MO: {count_parameters(model):,} parameters, input {model.input_size[1]}x{model.input_size[0]}, "
-        f"{len(train_cache)} training frames")
+        f"{len(train_cache)} training frames"
+        + (f" + {len(gtrain_cache)} Gaussian-renderer frames ({cfg.gaussian_fraction:.0%} of each batch)"
+           if gtrain_cache is not None and cfg.gaussian_fraction > 0 else ""))
 
     ckpt_dir = run_dir / "checkpoints"
     t_start = time.perf_counter()
@@ -340,6 +410,8 @@ def train(cfg: TrainConfig | None, run_dir: Path, resume: Path | None = None, ca
         nonlocal last_row
         row = {"step": step, "train_loss": float(loss_ema or float("nan")),
                "elapsed_min": elapsed() / 60, "lr": lr_at(step, cfg, progress_of(step, elapsed(), cfg)), **validate(ema, val_cache, cfg.val_frames)}
+        if gval_cache is not None:
+            row.update({f"gaussian_{k}": v for k, v in validate(ema, gval_cache, cfg.val_frames).items()})
         history.append(row)
         write_history(history, run_dir)
         last_row = row
@@ -361,8 +433,8 @@ def train(cfg: TrainConfig | None, run_dir: Path, resume: Path | None = None, ca
             model.train()
             for g in opt.param_groups:
                 g["lr"] = lr_at(step, cfg, progress_now)
-            batch = make_batch(train_cache, rng.choice(len(train_cache), cfg.batch_size, replace=False),
-                               cfg.occluded_weight)
+            batch = sample_batch(rng, cfg.batch_size, train_cache, gtrain_cache, cfg.gaussian_fraction,
+                                 cfg.occluded_weight)
             with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.bf16):
                 out = model(batch.images, reduced=True)
             terms = loss_terms(out, batch)
@@ -381,7 +453,9 @@ def train(cfg: TrainConfig | None, run_dir: Path, resume: Path | None = None, ca
             loss_ema = lv if loss_ema is None else 0.98 * loss_ema + 0.02 * lv
             final = f"refine{len(out['kp_stages']) - 1}" if out["kp_stages"] else "coarse"
             bar.update(task, completed=step,
-                       info=f"loss {loss_ema:.3f}  kp {float(terms[final].detach()):.2f} px  val {last_row.get('kp_err_px_median', float('nan')):.2f} px")
+                       info=f"loss {loss_ema:.3f}  kp {float(terms[final].detach()):.2f} px  val {last_row.get('kp_err_px_median', float('nan')):.2f} px"
+                            + (f" (Gaussian {last_row['gaussian_kp_err_px_median']:.2f} px)"
+                               if "gaussian_kp_err_px_median" in last_row else ""))
             if cfg.max_minutes > 0:
                 bar.update(task, total=max(step + 1, int(step / max(progress_of(step, elapsed(), cfg), 1e-6))))
             if step % cfg.val_every == 0 or step == cfg.steps:
