@@ -25,6 +25,8 @@ def train_cmd(
     max_minutes: float = typer.Option(0.0, help="Wall-clock budget; the schedule follows time if it runs out first."),
     batch_size: int = typer.Option(16, help="Frames per step."),
     lr: float = typer.Option(7e-4, help="Peak learning rate (AdamW)."),
+    warmup_steps: int = typer.Option(300, help="Linear learning-rate warm-up steps (the EMA starts after them); keep "
+                                     "it well under the steps a --max-minutes budget allows."),
     n_train: int = typer.Option(24000, help="Rendered training frames (cached under runs/cache/perception)."),
     seed: int = typer.Option(0, help="Seed of initialisation and batch order."),
     data_seed: int = typer.Option(1, help="Seed of the rendered training frames (validation uses data_seed + 1)."),
@@ -62,6 +64,8 @@ def train_cmd(
         _fail("--lr and --width must be > 0, --max-minutes >= 0")
     if not 0.0 <= gaussian_fraction <= 1.0:
         _fail(f"--gaussian-fraction: must be in [0, 1], got {gaussian_fraction}")
+    if warmup_steps < 0:
+        _fail(f"--warmup-steps: must be >= 0, got {warmup_steps}")
     if n_train_gaussian <= 0:
         _fail(f"--n-train-gaussian: must be > 0, got {n_train_gaussian}")
     if init is not None and resume is not None:
@@ -73,7 +77,7 @@ def train_cmd(
     if resume is None:
         model = TnnmoModelConfig(backbone_depth=depth, width=width, d_model=d_model, encoder_layers=layers,
                                  decoder_layers=layers, n_heads=max(1, d_model // 32), ffn_dim=4 * d_model)
-        cfg = TrainConfig(steps=steps, batch_size=batch_size, lr=lr, n_train=n_train, seed=seed, train_seed=data_seed,
+        cfg = TrainConfig(steps=steps, batch_size=batch_size, lr=lr, warmup_steps=warmup_steps, n_train=n_train, seed=seed, train_seed=data_seed,
                           val_seed=data_seed + 1, checkpoint_every=checkpoint_every, keep_every=keep_every,
                           val_every=val_every, threads=threads, bf16=bf16, max_minutes=max_minutes, model=model,
                           gaussian_fraction=gaussian_fraction, n_train_gaussian=n_train_gaussian,
