@@ -23,6 +23,8 @@ def test_the_renderer_the_config_names_renders_the_fixes_with_the_flights_camera
     cam = perception.renderer.camera
     net = perception.estimator.estimator  # the TNN-MO inside the frame estimator that both runtimes run
     assert cam.fx == 400.0 and net.K[0, 0] == 400.0
+    # splatted frames get the weights fine-tuned on them, mesh frames the mesh-trained ones
+    assert str(net.checkpoint).endswith("tnnmo_splat_cpu.pt" if renderer == "gaussian" else "tnnmo_cpu.pt")
     for T_BC in (net.T_CB.inverse(), nodes["estimator"].T_BC):
         np.testing.assert_allclose(T_BC.R, cam.T_BC.R, atol=1e-12)
         np.testing.assert_allclose(T_BC.p, cam.T_BC.p, atol=1e-12)

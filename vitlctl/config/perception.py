@@ -55,6 +55,8 @@ class TnnmoPerceptionConfig:
 
     _target_: str = "vitlctl.perception.node.TnnmoPerception"
     checkpoint: str = fld("checkpoints/tnnmo_cpu.pt", "TNN-MO weights (relative paths: from the repository root)")
+    checkpoint_splats: str = fld("checkpoints/tnnmo_splat_cpu.pt", "TNN-MO weights for frames of renderer=gaussian "
+                                 "(fine-tuned on splatted frames; empty: `checkpoint` for every renderer)")
     link_s: float = fld(0.19, "capture to instance: render + WiFi latency (mean)", unit="s", ge=0)
     link_jitter_s: float = fld(0.01, "std of the link latency", unit="s", ge=0)
     inference_s: float = fld(0.36, "time an instance is busy with one frame (mean)", unit="s", ge=0)

@@ -31,7 +31,7 @@ class GridPerception(Node):
     ``link_jitter_s``, ``inference_s`` and ``inference_jitter_s``.
 
     Each perception option's node class also provides ``make_estimator(cfg,
-    camera, rng)``: the per-frame estimator (``FrameEstimator``) that both this
+    camera, rng, renderer)``: the per-frame estimator (``FrameEstimator``) that both this
     node (simulated time) and each real-time estimator instance run, so the
     estimate of a frame is written once.
     """
@@ -153,7 +153,8 @@ class OraclePerception(GridPerception):
         self.estimator = self.make_estimator(cfg, camera, rng)  # one stream: timing and noise draws interleave
 
     @staticmethod
-    def make_estimator(cfg: OraclePerceptionConfig, camera: Camera, rng: np.random.Generator) -> OracleEstimator:
+    def make_estimator(cfg: OraclePerceptionConfig, camera: Camera, rng: np.random.Generator,
+                       renderer=None) -> OracleEstimator:
         return OracleEstimator(cfg, rng)
 
 

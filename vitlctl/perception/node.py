@@ -74,12 +74,18 @@ class TnnmoPerception(GridPerception):
         super().__init__(cfg, scheduling=scheduling, camera=camera, rng=rng, period_s=period_s)
         # the flight's renderer option (mesh or Gaussian splats), with the flight's camera
         self.renderer = build(renderer if renderer is not None else MeshRendererConfig(), camera=camera)
-        self.estimator = self.make_estimator(cfg, camera, rng)
+        self.estimator = self.make_estimator(cfg, camera, rng, renderer if renderer is not None else MeshRendererConfig())
         # Appearance draws get their own stream so that the timing draws stay those of the oracle.
         self.look_rng = np.random.default_rng(rng.integers(2**63)) if cfg.randomize_appearance else None
 
     @staticmethod
-    def make_estimator(cfg: TnnmoPerceptionConfig, camera: Camera, rng: np.random.Generator) -> TnnmoFrameEstimator:
+    def make_estimator(cfg: TnnmoPerceptionConfig, camera: Camera, rng: np.random.Generator,
+                       renderer=None) -> TnnmoFrameEstimator:
+        """The network for frames of ``renderer`` (its config: Gaussian splats get ``checkpoint_splats``)."""
+        if cfg.checkpoint_splats and type(renderer).__name__ == "GaussianRendererConfig":
+            import dataclasses
+
+            cfg = dataclasses.replace(cfg, checkpoint=cfg.checkpoint_splats)
         return TnnmoFrameEstimator(estimator_from_config(cfg, camera))
 
     def summary(self) -> FixTiming:

@@ -322,7 +322,7 @@ def make_instance_estimator(cfg, instance: int):
 
     pc = cfg.perception
     rng = component_rng(cfg.seed, f"perception-instance-{instance}")
-    est = target_of(pc).make_estimator(pc, Camera.from_config(cfg.camera), rng)
+    est = target_of(pc).make_estimator(pc, Camera.from_config(cfg.camera), rng, cfg.renderer)
     if "torch" in sys.modules:  # a learned estimator: each instance gets the runtime's intra-op threads
         sys.modules["torch"].set_num_threads(cfg.runtime.torch_threads)
     est.warm_up()  # before the clock starts, not on the flight's first frame
