@@ -140,3 +140,33 @@ def test_no_take_off_before_the_filter_has_a_fix(tmp_path, estimator, waits):
         assert 7.55 < lifted < 9.5
     else:
         assert "waiting_for_fix" not in kinds and takeoff == pytest.approx(3.0, abs=1e-6) and 3.0 < lifted < 5.0
+
+
+def test_a_filter_started_on_one_fix_whose_later_fixes_are_rejected_does_not_arm():
+    """The real-time Gaussian flight on a 2-core machine: one fix started the filter, every later one came too late
+    (stale).  The mission must not take off on that filter: it holds the deck; a fresh accepted fix arms it."""
+    from vitlctl.messages import FixOutcome
+    from vitlctl.nodes.mission import MissionNode, plan
+
+    cfg = validate(compose(["+mission=hover"])).mission
+    node = MissionNode(cfg, plan(cfg, 0.1), 0.005, 0.1, wait_for_fix=True)
+
+    class Bus:
+        def __init__(self):
+            self.events = []
+
+        def publish(self, topic, msg, delay_s=0.0):
+            if topic == "events":
+                self.events.append(msg.kind)
+
+    bus = Bus()
+    node.on_message("dkf", FixOutcome(0.0, 0.3, "init", "", float("nan"), 0), 0.3)
+    for k in range(0, 1600):  # 8 s: stale fixes only
+        t = k * 0.005
+        if k % 60 == 0:
+            node.on_message("dkf", FixOutcome(t - 1.5, t, "rejected", "stale", float("nan"), 0), t)
+        node.tick(t, bus)
+    assert not node.armed and node.phase == "idle" and bus.events == ["waiting_for_fix"]
+    node.on_message("dkf", FixOutcome(7.6, 8.0, "applied", "", 3.0, 0), 8.0)
+    node.tick(8.0, bus)
+    assert node.armed and bus.events[1:] == ["armed", "phase"]  # takes off on it

@@ -32,8 +32,9 @@ class MissionConfig:
     idle_s: float = fld(3.0, "time on the deck before take-off (the estimator converges on its first fixes)", unit="s", ge=0)
     hover_s: float = fld(3.0, "hover after take-off (and after each leg unless the leg says otherwise)", unit="s", ge=0)
     arm_after_fix_s: float = fld(1.0, "with an estimator that fuses vision fixes, take off no earlier than this long "
-                                      "after the filter accepted its first fix: the mission waits on the deck past "
-                                      "idle_s until then (no take-off on an estimate that never saw the ship)",
+                                      "after the filter accepted its first fix, and only while its latest accepted "
+                                      "fix is no older than this: the mission waits on the deck past idle_s until "
+                                      "then (no take-off on an estimate that does not see the ship)",
                                  unit="s", ge=0)
     settle_s: float = fld(1.0, "time on the deck after landing before the run ends", unit="s", ge=0)
     land_push_m: float = fld(0.05, "the landing aims this far below the deck, so touchdown comes before disarming",

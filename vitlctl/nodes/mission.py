@@ -50,6 +50,7 @@ class MissionNode(Node):
         self.cfg = cfg
         self.armed = not wait_for_fix
         self.first_fix_t = float("nan")  # filter time of the first accepted fix
+        self.last_fix_t = float("nan")  # filter time of the latest
         self.t_offset = 0.0  # how long the take-off waited for a fix
         self._waiting_said = False
         self.period_s = period_s
@@ -74,16 +75,22 @@ class MissionNode(Node):
 
     def on_message(self, topic: str, msg, t: float) -> None:
         if topic == "dkf":
-            if msg.status in ACCEPTED_FIX and self.first_fix_t != self.first_fix_t:
-                self.first_fix_t = float(msg.t_handled)
+            if msg.status in ACCEPTED_FIX:
+                if self.first_fix_t != self.first_fix_t:
+                    self.first_fix_t = float(msg.t_handled)
+                self.last_fix_t = float(msg.t_handled)
             return
         if self.failsafe is None and self._stop_requested is None:
             self._stop_requested = msg  # a failsafe: stop where it is and land (on the next tick)
 
     def _arm(self, t: float, bus: Bus) -> None:
-        """Arm once the filter has had a fix for arm_after_fix_s; until then hold the end of the idle phase."""
+        """Arm once the filter has taken fixes for arm_after_fix_s and is still taking them (a fix after the one
+        that started it, the latest within arm_after_fix_s: a filter started on one fix whose later ones are all
+        rejected does not arm); until then hold the end of the idle phase."""
+        wait = self.cfg.arm_after_fix_s
         fixed = self.first_fix_t == self.first_fix_t
-        if fixed and t >= self.first_fix_t + self.cfg.arm_after_fix_s:
+        tracking = self.last_fix_t > self.first_fix_t and t - self.last_fix_t <= max(wait, self.period_s)
+        if fixed and tracking and t >= self.first_fix_t + wait:
             self.armed = True
             bus.publish("events", Event(t, "armed", f"first fix accepted at {self.first_fix_t:.2f} s"
                                                     + (f"; take-off {self.t_offset:.2f} s later than planned"
