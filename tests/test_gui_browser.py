@@ -162,7 +162,8 @@ def test_replay_loads_a_recorded_run(browser, artefacts, recorded_run):
     run, metrics = recorded_run
     _, typed = load([])
     replay = load_replay(run)
-    assert replay.timeline.end_s == pytest.approx(metrics["duration_s"], abs=0.01)
+    # the timeline ends at the telemetry's last stamp, the filter's IMU time: up to two 5 ms ticks before the plant's
+    assert metrics["duration_s"] - 0.0101 <= replay.timeline.end_s <= metrics["duration_s"]
     app = GuiApp(typed, replay=replay, port=0).start()
     try:
         page = _open(browser, app.url)
