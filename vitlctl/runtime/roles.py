@@ -27,11 +27,9 @@ from vitlctl.runtime.wall import (
 def _role_nodes(spec: ProcessSpec):
     """This process's nodes (its role's in the graph) and a subscriber group per set of other processes, for
     exactly the topics its nodes read that other roles write."""
-    from vitlctl.graph import build_nodes, inputs, load_graph, processes, role_nodes, writers
+    from vitlctl.graph import build_nodes, inputs, role_nodes, writers
 
-    cfg = spec.config
-    graph = load_graph(cfg.run.pipeline)
-    procs = processes(graph, cfg)
+    cfg, graph, procs = spec.config, spec.graph, list(spec.procs)
     _vehicle, _trajectory, built = build_nodes(cfg, graph, cfg.runtime.dt_s, role_nodes(graph, spec.process.role.name))
     by_endpoint: dict[tuple[str, ...], set[str]] = {}
     for topic, nodes in inputs(graph, built).items():
@@ -41,27 +39,15 @@ def _role_nodes(spec: ProcessSpec):
     return built, by_endpoint
 
 
-def _graph_processes(spec: ProcessSpec):
-    from vitlctl.graph import load_graph, processes
-
-    graph = load_graph(spec.config.run.pipeline)
-    return graph, processes(graph, spec.config)
-
-
 def _writer_endpoints(spec: ProcessSpec, topic: str) -> list[str]:
     """The endpoints of the processes whose nodes write ``topic``."""
     from vitlctl.graph import writers
 
-    graph, procs = _graph_processes(spec)
+    graph, procs = spec.graph, list(spec.procs)
     names = {w for g in graph.nodes if topic in g.writes and not g.runs_as for w in writers(graph, procs, g.name)}
     if not names:
         raise RuntimeError(f"{spec.name}: no process of the graph writes {topic!r}")
     return [spec.endpoints[n] for n in sorted(names)]
-
-
-def _ground_process(spec: ProcessSpec) -> str:
-    _graph, procs = _graph_processes(spec)
-    return next(p.name for p in procs if p.role.runs == "ground")
 
 
 RUNNERS = {"nodes": "run_nodes", "ground": "run_ground", "instance": "run_instance", "recorder": "run_recorder"}
@@ -163,9 +149,8 @@ def run_nodes(spec: ProcessSpec) -> None:
         now = clock.now()
         if now >= next_status:
             next_status = now + 1.0 / rt.status_rate_hz
-            vals: dict = {"ticks": ticks, "late_ticks": late}
-            if by_imu:
-                vals.update({"imu_samples": ticks, "deadline_misses_200hz": late})
+            vals: dict = ({"imu_samples": ticks, "deadline_misses_200hz": late} if by_imu
+                          else {"ticks": ticks, "late_ticks": late})
             if fix_delays:
                 d = np.asarray(fix_delays)
                 vals.update({"fixes": int(d.size), "delay_mean_s": float(d.mean()),
@@ -277,7 +262,7 @@ def run_instance(spec: ProcessSpec) -> None:
     k = spec.instance
     estimator = make_instance_estimator(cfg, k)
     _freeze_garbage()
-    grounds = [e for name, e in spec.endpoints.items() if name == _ground_process(spec)]
+    grounds = [spec.endpoints[p.name] for p in spec.procs if p.role.runs == "ground"]
     images = Subscriber(ctx, grounds, [f"image.{k}"], keys)
     clock = _Clock(spec.t0) if spec.t0 > 0 else _Clock(_wait_for_start(pub, control, spec.name))
     done = dropped = nofix = 0

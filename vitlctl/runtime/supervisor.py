@@ -124,7 +124,8 @@ class Supervisor:
         self.console = console
         from vitlctl.graph import load_graph, processes
 
-        self.procs = processes(load_graph(typed_cfg.run.pipeline), typed_cfg)  # what the graph's roles start
+        self.graph = load_graph(typed_cfg.run.pipeline)
+        self.procs = processes(self.graph, typed_cfg)  # what the graph's roles start
         self.eps = endpoints(self.rt, self.procs)
         self.ctx_mp = mp.get_context("spawn")
         self.children: dict[str, Supervised] = {}
@@ -136,6 +137,7 @@ class Supervisor:
         from vitlctl.runtime.roles import RUNNERS
 
         return Supervised(p.name, RUNNERS[p.role.runs], ProcessSpec(p, self.cfg, self.eps, -1.0, str(self.run_dir),
+                                                                    self.graph, tuple(self.procs),
                                                                     scripted=scripted))
 
     @property

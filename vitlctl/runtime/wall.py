@@ -48,6 +48,8 @@ class ProcessSpec:
     endpoints: dict[str, str]
     t0: float  # monotonic time of t = 0
     run_dir: str = ""
+    graph: Any = None  # the flight graph (graph.Graph) and its processes, as the supervisor loaded them
+    procs: tuple = ()
     scripted: bool = False  # benchmarks: the ground's camera flies the mission's path instead of following Vicon
     rt_granted: int = 0  # the SCHED_FIFO priority the OS granted the process (set in the child)
 
