@@ -13,6 +13,7 @@ defaults:
   - renderer: mesh
   - camera: default
   - failsafe: default
+  - faults: none
   - _self_
 
 seed: 0

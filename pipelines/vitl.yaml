@@ -57,7 +57,7 @@ topics:
   fix: PoseMeasurement
   dkf: FixOutcome
   estimate_cov: Covariance
-  failsafe: Event
+  failsafe: Failsafe
   events: Event
 # writes: the topics a node may publish (checked against the built node); a process subscribes to the
 # topics its nodes read from the processes whose nodes write them.  runs_as: the roles that do the

@@ -20,24 +20,9 @@ def run_cli(*args, cwd=None, timeout=600):
 
 def free_base_port():
     """A base port whose slots (base .. base + 20) are all free on 127.0.0.1."""
-    import random
-    import socket
+    from vitlctl.runtime.wall import free_base_port as free
 
-    for _ in range(100):
-        base = random.randrange(20000, 30000, 32)
-        try:
-            socks = []
-            for port in range(base, base + 21):
-                s = socket.socket()
-                socks.append(s)
-                s.bind(("127.0.0.1", port))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free port range")
+    return free(21)
 
 
 @pytest.fixture

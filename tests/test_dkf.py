@@ -660,14 +660,16 @@ def test_a_fix_ahead_of_a_lagging_filter_is_held_not_rejected():
     node.on_message("imu", ImuSample(0.0, np.zeros(3), rest), 0.0)
     imu_until(1.0)
     applied = node.filter.counts()["applied"]
-    node.on_message("fix", again(1.3), 1.0)  # 0.3 s ahead of the filter
+    node.on_message("fix", again(1.3), 1.31)  # arrives (wall clock) 0.31 s ahead of the filter's IMU time
     assert node.filter.counts()["applied"] == applied and node.summary().held == 1
     imu_until(1.295)
     assert node.filter.counts()["applied"] == applied  # not yet: the IMU has not reached its capture time
     imu_until(1.3)
     assert node.filter.counts()["applied"] == applied + 1
-    node.on_message("fix", again(2.5), 1.3)  # 1.2 s ahead: past the hold, a future fix
+    node.on_message("fix", again(2.5), 2.6)  # 1.2 s ahead of the filter: past the hold, a future fix
     assert node.summary().rejected["future"] == 1 and node.summary().held == 1
+    node.on_message("fix", again(1.5), 1.4)  # stamped after it arrived (the sender's clock jumped): never captured
+    assert node.summary().rejected["future"] == 2 and node.summary().held == 1
 
 
 def test_a_summary_crosses_a_process_as_json_and_comes_back_typed():

@@ -31,11 +31,11 @@ def fly(tmp_path, *overrides):
 
 def test_vision_lost_mid_leg_stops_and_lands_where_it_is(tmp_path, vision_lost_at):
     m, col = fly(tmp_path)
-    assert m["stop_reason"] == "failsafe_landed"
+    assert m["stop_reason"] == "landed_failsafe_vision"
     fs = m["failsafe"]
-    assert fs["fired"] and fs["reason"] == "vision_timeout"
-    # the last fix (captured just before the loss) arrives 0.55 s later; 2 s without one trips it
-    assert LOSS_AT_S + 2.0 < fs["t_s"] < LOSS_AT_S + 0.55 + 2.0 + 0.05
+    assert fs["fired"] and fs["reason"] == "vision_timeout" and fs["action"] == "land_here"
+    # the freshest fix was captured at most a frame (0.2 s) before the loss; 2 s after its capture it trips
+    assert LOSS_AT_S + 2.0 - 0.2 - 1e-6 <= fs["t_s"] <= LOSS_AT_S + 2.0 + 0.01
     kinds = [e.kind for e in col.rows["events"]]
     assert "failsafe_vision_timeout" in kinds and "failsafe_landing" in kinds
     truth = col.columns("truth")
@@ -52,7 +52,7 @@ def test_vision_lost_mid_leg_stops_and_lands_where_it_is(tmp_path, vision_lost_a
 
 def test_without_the_failsafe_the_vehicle_flies_on_blind(tmp_path, vision_lost_at):
     m, col = fly(tmp_path, "failsafe.vision_timeout_s=0", "failsafe.max_position_sigma_m=0")
-    assert m["failsafe"] == {"fired": False, "reason": None, "t_s": None, "detail": None}
+    assert not m["failsafe"]["fired"] and m["failsafe"]["reason"] is None
     # the mission goes on on dead reckoning: out to the end of the leg and back, until the safety pilot (3 m off the
     # path) takes over, or to its end metres off
     assert m["stop_reason"] in ("mission_complete", "tracking_lost") and m["duration_s"] > LOSS_AT_S + 15.0
@@ -64,7 +64,7 @@ def test_without_the_failsafe_the_vehicle_flies_on_blind(tmp_path, vision_lost_a
 def test_an_estimate_too_uncertain_trips_it(tmp_path):
     """A bound below what the filter reaches (position sigma about 1-2 cm): it fires once flying, and lands."""
     m, _ = fly(tmp_path, "failsafe.max_position_sigma_m=0.005", "mission.leg_length_m=2")
-    assert m["stop_reason"] == "failsafe_landed" and m["failsafe"]["reason"] == "position_sigma"
+    assert m["stop_reason"] == "landed_failsafe_sigma" and m["failsafe"]["reason"] == "position_sigma"
 
 
 def _node(**kw):
@@ -101,13 +101,14 @@ def test_the_node_fires_once_only_while_flying_and_only_with_vision_in_the_loop(
     assert bus.sent == []  # on the deck (idle) it does nothing
     node.on_message("desired", _desired(10.0, "takeoff"), 10.0)
     node.on_message("dkf", FixOutcome(9.4, 9.95, "applied", "", 3.0, 0), 9.95)
-    node.tick(11.9, bus)
-    assert bus.sent == []  # 1.95 s since the last accepted fix (gated ones do not count)
-    node.tick(12.0, bus)
-    assert [t for t, _ in bus.sent] == ["failsafe", "events"] and bus.sent[0][1].kind == "failsafe_vision_timeout"
+    node.tick(11.39, bus)
+    assert bus.sent == []  # the freshest accepted fix was captured 1.99 s ago (gated ones do not count)
+    node.tick(11.41, bus)
+    assert [t for t, _ in bus.sent] == ["failsafe", "events"] and bus.sent[1][1].kind == "failsafe_vision_timeout"
+    assert bus.sent[0][1].reason == "vision_timeout" and bus.sent[0][1].action == "land_here"
     node.tick(13.0, bus)
     assert len(bus.sent) == 2  # once
-    assert node.summary().reason == "vision_timeout" and node.summary().t_s == 12.0
+    assert node.summary().reason == "vision_timeout" and node.summary().t_s == 11.41
 
     node, bus = _node(vision_timeout_s=0, max_position_sigma_m=0.5), _Bus()
     node.on_message("desired", _desired(0.0, "land"), 0.0)
@@ -116,7 +117,7 @@ def test_the_node_fires_once_only_while_flying_and_only_with_vision_in_the_loop(
     assert bus.sent == []  # already landing: nothing to do
     node.on_message("desired", _desired(1.0, "leg1"), 1.0)
     node.tick(1.0, bus)
-    assert bus.sent[0][1].kind == "failsafe_position_sigma"
+    assert bus.sent[1][1].kind == "failsafe_position_sigma" and bus.sent[0][1].reason == "position_sigma"
 
 
 @pytest.mark.parametrize("estimator, waits", [("dkf", True), ("truth", False)])

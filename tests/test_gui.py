@@ -72,14 +72,14 @@ def test_invalid_plans_are_refused_with_the_reason(params, message):
     # accel_limit 3 m/s^2 lets the leg reach the asked-for speed (1 m/s^2 would cap it first)
     _, typed = missions.compose_mission("outback", params, ["mission.accel_limit_mps2=3.0"])
     p = preview(typed.mission, typed.vehicle.gear_height_m)
-    errs = check_plan(p, PlanLimits.from_viewer(typed.viewer), typed.vehicle, typed.mission.altitude_m)
+    errs = check_plan(p, PlanLimits.from_config(typed.viewer, typed.failsafe), typed.vehicle, typed.mission.altitude_m)
     assert message in errs, errs
 
 
 def test_the_reference_mission_is_within_the_default_limits_and_tight_limits_refuse_it():
     _, typed = missions.compose_mission("outback")
     p = preview(typed.mission, typed.vehicle.gear_height_m)
-    limits = PlanLimits.from_viewer(typed.viewer)
+    limits = PlanLimits.from_config(typed.viewer, typed.failsafe)
     assert check_plan(p, limits, typed.vehicle, typed.mission.altitude_m) == []
     tight = PlanLimits(limits.volume_min_m, limits.volume_max_m, 0.4, 0.2, 0.05, 0.3)
     errs = check_plan(p, tight, typed.vehicle, typed.mission.altitude_m)

@@ -78,6 +78,7 @@ def all_messages():
         messages.FixOutcome(0.1, 0.6, "rejected", "gate", float("nan"), 0),
         messages.Command(0.5, 19.0, v(), rng.normal(size=4), r, True),
         messages.Event(0.5, "restart", "instance-1"),
+        messages.Failsafe(0.5, "geofence", "land_at", v(), "mocap", "motion capture left the box"),
     ]
 
 
@@ -354,7 +355,7 @@ def test_the_tap_feed_hands_every_message_to_each_tap_and_survives_a_failing_one
 
 def test_realtime_vision_loss_is_a_failsafe_landing_not_a_flight_on_blind(tmp_path, monkeypatch):
     """One estimator instance, no restarts, killed at 6 s: the flight computer's failsafe (the same node as in
-    simulated time) sees no accepted fix for 2 s, stops and lands; the run ends failsafe_landed."""
+    simulated time) sees no fresh accepted fix for 2 s, stops and lands; the run ends landed_failsafe_vision."""
     from vitlctl.pipeline import run_flight_realtime
     from vitlctl.records import read_topics
 
@@ -368,10 +369,11 @@ def test_realtime_vision_loss_is_a_failsafe_landing_not_a_flight_on_blind(tmp_pa
                    "run.abort_tracking_error_m=0"])
     result = run_flight_realtime(validate(cfg), tmp_path, kill_instance_at=(0, 8.0))
     m = result.metrics
-    assert m["stop_reason"] == "failsafe_landed", m["stop_reason"]
+    assert m["stop_reason"] == "landed_failsafe_vision", m["stop_reason"]
     assert m["failsafe"]["fired"] and m["failsafe"]["reason"] == "vision_timeout"
-    # 2 s after the last fix accepted, which came at most one fix period (0.4 s at 2.5 Hz) before the kill
-    assert 8.0 - 0.4 + 2.0 < m["failsafe"]["t_s"] < 8.0 + 2.0 + 1.0
+    # 2 s after the capture of the freshest fix accepted: a frame (0.4 s at 2.5 Hz) or two (the one the instance held
+    # when it was killed) before the kill
+    assert 8.0 - 0.8 + 2.0 < m["failsafe"]["t_s"] < 8.0 + 2.0 + 0.05
     assert m["duration_s"] < 25.0  # landed mid-hover: the planned flight ends at 31 s
     truth = read_topics(tmp_path / "flight.mcap", ["truth", "events"])
     assert truth["truth"]["on_ground"][-1]
@@ -453,3 +455,36 @@ def test_both_runtimes_fly_the_same_hover_alike_with_a_plugins_node_in_a_role_of
     n_rt = rt["consistency"]["fixes_applied"]
     lost = rt["timing"]["dropped"] + rt["consistency"]["rejected"]["stale"] + 3  # + frames in flight at the ends
     assert n_rt <= n_sim + 3 and n_sim - n_rt <= lost, (n_sim, n_rt, rt["timing"], rt["consistency"]["rejected"])
+
+
+@pytest.mark.parametrize("fault, stop", [("ground_kill", "landed_failsafe_vision"),
+                                         ("recorder_kill", "mission_complete"),
+                                         ("plant_stall", "landed_failsafe_imu")])
+def test_process_faults_land_or_fly_on_and_the_log_reaches_the_stop(tmp_path, fault, stop):
+    """The supervisor injects a process's fault (``faults``): SIGKILL the ground renderer (vision lost: the flight
+    computer's failsafe lands, nothing else stops), SIGKILL the recorder (the flight flies on; a new recorder logs
+    the rest into flight.1.mcap), SIGSTOP the plant for 1 s (the flight computer ticks on the wall clock, its IMU
+    watchdog lands)."""
+    from vitlctl.pipeline import read_segments, run_flight
+
+    cfg = compose(["perception=oracle", "+mission=hover", "mission.hover_s=8", "runtime=realtime",
+                   "runtime.show_status=false", f"runtime.base_port={free_base_port()}", f"faults={fault}",
+                   "faults.at_s=9", "run.abort_tracking_error_m=0"])
+    m = run_flight(cfg, tmp_path).metrics
+    assert m["stop_reason"] == stop, (m["stop_reason"], m["events"])
+    assert [e[1] for e in m["events"]].count("fault_injected") == 1
+    log = read_segments(tmp_path, ["truth", "events", "estimate"])
+    kinds = set(log["events"]["kind"])
+    end = m["duration_s"]
+    assert log["truth"]["on_ground"][-1] and log["truth"]["t"][-1] >= end - 0.5  # logged up to the stop
+    if fault == "ground_kill":
+        assert m["failsafe"]["reason"] == "vision_timeout" and 9.0 + 1.6 <= m["failsafe"]["t_s"] <= 9.0 + 2.2
+        assert "process_lost" in kinds and "failsafe_vision_timeout" in kinds and end < 25.0
+    elif fault == "recorder_kill":
+        assert (tmp_path / "flight.1.mcap").is_file() and m["restarts"] == {"recorder": 1}
+        gap = float(np.max(np.diff(log["truth"]["t"])))
+        assert 0.1 < gap < 8.0  # what the dead recorder did not write, while the new one started
+        assert not m["failsafe"]["fired"]
+    else:
+        assert m["failsafe"]["reason"] == "imu" and 9.0 + 0.2 <= m["failsafe"]["t_s"] <= 9.0 + 0.5
+        assert m["failsafe"]["imu_gaps"] >= 1 and "fault_cleared" in [e[1] for e in m["events"]]

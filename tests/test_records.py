@@ -37,6 +37,7 @@ def sample_messages():
                                   r),
         "dkf": messages.FixOutcome(0.1, 0.5, "rejected", "gate", float("nan"), 1),
         "events": messages.Event(0.5, "frame_dropped", "frame 3: instance 1 busy"),
+        "failsafe": messages.Failsafe(0.5, "vision_timeout", "land_here", np.zeros(3), "none", "no fix for 2 s"),
     }
 
 

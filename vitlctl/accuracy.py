@@ -105,17 +105,26 @@ def run_flights(jobs: list[tuple[list[str], int]], n_jobs: int = 2, progress=Non
     from joblib import Parallel, delayed
 
     threads = 1 if n_jobs > 1 else 0
+    saved = {k: os.environ.get(k) for k in ("OMP_NUM_THREADS", "NUMBA_NUM_THREADS")}
     if n_jobs > 1:
-        # one thread per worker: two workers each spinning 2 torch/OpenMP threads on 2 cores run 3x slower
-        os.environ["OMP_NUM_THREADS"] = "1"
-        os.environ["NUMBA_NUM_THREADS"] = "1"
-    todo = [delayed(fly_seed)(overrides, seed, threads) for overrides, seed in jobs]
-    results = Parallel(n_jobs=n_jobs, return_as="generator")(todo) if n_jobs > 1 else (f(*a, **k) for f, a, k in todo)
-    out = []
-    for row, ser in results:
-        out.append((row, ser))
-        if progress:
-            progress(len(out), len(jobs), row)
+        # one thread per worker: two workers each spinning 2 torch/OpenMP threads on 2 cores run 3x slower.  The
+        # workers inherit it; this process gets its own back after (numba refuses a thread count changed under it)
+        os.environ.update({"OMP_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1"})
+    try:
+        todo = [delayed(fly_seed)(overrides, seed, threads) for overrides, seed in jobs]
+        results = (Parallel(n_jobs=n_jobs, return_as="generator")(todo) if n_jobs > 1
+                   else (f(*a, **k) for f, a, k in todo))
+        out = []
+        for row, ser in results:
+            out.append((row, ser))
+            if progress:
+                progress(len(out), len(jobs), row)
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
     return out
 
 

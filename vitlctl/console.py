@@ -26,3 +26,23 @@ def fail(message: str, code: int = 2):
     """A command's bad input: the one-line error, then exit with ``code``."""
     error(message)
     raise typer.Exit(code)
+
+
+# events worth a console line while a flight runs: the failsafes' transitions and the processes' fates
+NOTEWORTHY = ("failsafe_", "backup_source", "process_lost", "restart", "fault_injected", "fault_cleared",
+              "filter_reset", "waiting_for_fix", "armed")
+
+
+def noteworthy(kind: str) -> bool:
+    return kind.startswith(NOTEWORTHY)
+
+
+class EventLines:
+    """A tap that prints each noteworthy event as one line, as it happens (``t = ... s  kind: detail``)."""
+
+    def __init__(self, out: Console | None = None):
+        self.out = out or console
+
+    def __call__(self, topic: str, msg, t: float) -> None:
+        if topic == "events" and noteworthy(msg.kind):
+            self.out.print(f"t = {msg.t:7.2f} s  {msg.kind}: {msg.detail}", highlight=False, soft_wrap=True)

@@ -10,7 +10,7 @@ from omegaconf import DictConfig
 from rich.console import Console
 
 from vitlctl.config import CONF_DIR, VERSION_BASE, ConfigError, ensure_registered
-from vitlctl.console import error
+from vitlctl.console import EventLines, error
 from vitlctl.evaluation import print_table
 from vitlctl.pipeline import run_flight
 
@@ -24,17 +24,20 @@ def task(cfg: DictConfig) -> dict:
             from vitlctl.gui.cli import fly_with_gui
 
             result = fly_with_gui(cfg, out_dir, list(HydraConfig.get().overrides.task))
-        else:
+        elif cfg.runtime.get("base_port") is None:  # simulated time: the failsafes' events as they happen
+            result = run_flight(cfg, out_dir, extra_taps=(EventLines(),))
+        else:  # real time: the supervisor prints them (a tap here would be one more subscriber on the link)
             result = run_flight(cfg, out_dir)
     except ConfigError as exc:  # found only at launch (a port in use): one line, as the start-up checks
         error(str(exc))
         raise SystemExit(2) from None
     console = Console()
     m = result.metrics
+    rtf = m["real_time_factor"]
     if cfg.run.print_table and m["estimation"] is not None:
         print_table(m, console, title=f"{cfg.mission.name}: estimator={HydraConfig.get().runtime.choices.get('estimator')}")
     console.print(
-        f"{m['duration_s']:.1f} s simulated in {m['wall_s']:.2f} s ({m['real_time_factor']:.0f}x real time), "
+        f"{m['duration_s']:.1f} s simulated in {m['wall_s']:.2f} s ({rtf:.1f}x real time), "
         f"stop: {m['stop_reason']}; run folder: {out_dir}",
         highlight=False,
     )

@@ -139,14 +139,17 @@ def ship_pose(cfg: VitlConfig) -> Pose:
     return Pose.from_xyz_rpy_deg(cfg.ship.position_in_world_m, [0.0, 0.0, cfg.ship.yaw_in_world_deg])
 
 
-def build_nodes(cfg: VitlConfig, graph: Graph, dt_s: float, names: list[str] | None = None, substeps: int = 1
-                ) -> tuple[Quadrotor, Trajectory, dict[str, Node]]:
+def build_nodes(cfg: VitlConfig, graph: Graph, dt_s: float, names: list[str] | None = None, substeps: int = 1,
+                faults=None) -> tuple[Quadrotor, Trajectory, dict[str, Node]]:
     """The graph's nodes named in ``names`` (all when ``None``), in graph order, each from its config group.
 
     The one place nodes are built: simulated time builds them all, each
     real-time process the nodes of its role.  Returns the vehicle and the
-    planned trajectory too (both runtimes need them).
+    planned trajectory too (both runtimes need them).  ``faults`` (a
+    ``vitlctl.faults.FaultPlan``; default: the config's, emulating process
+    faults as simulated time does) wraps each node whose output the fault touches.
     """
+    from vitlctl.faults import wrap
     vehicle: Quadrotor = build(cfg.vehicle)
     if cfg.mission.altitude_m <= vehicle.gear_height:
         raise ConfigError(
@@ -163,11 +166,16 @@ def build_nodes(cfg: VitlConfig, graph: Graph, dt_s: float, names: list[str] | N
                          yaw_rad=trajectory.yaw_rad, seed=cfg.seed).nodes()
     makers = {
         "mission": lambda: MissionNode(cfg.mission, trajectory, dt_s, vehicle.gear_height,
-                                       wait_for_fix="dkf" in getattr(target_of(cfg.estimator), "publishes", ())),
+                                       wait_for_fix="dkf" in getattr(target_of(cfg.estimator), "publishes", ()),
+                                       failsafe_hover_s=cfg.failsafe.hover_s,
+                                       return_speed_mps=cfg.failsafe.return_speed_mps),
         "perception": lambda: build(cfg.perception, scheduling=cfg.scheduling, vehicle=vehicle, camera=camera,
                                     renderer=cfg.renderer, rng=component_rng(cfg.seed, "perception"), period_s=dt_s),
-        "estimator": lambda: build(cfg.estimator, vehicle=vehicle, ship=ship, period_s=dt_s, camera=camera),
-        "failsafe": lambda: build(cfg.failsafe, period_s=dt_s),
+        "estimator": lambda: build(cfg.estimator, vehicle=vehicle, ship=ship, period_s=dt_s, camera=camera,
+                                   failsafe=cfg.failsafe),
+        "failsafe": lambda: build(cfg.failsafe, period_s=dt_s, ship=ship, marker_offset=vehicle.marker_offset,
+                                  landing_xyz=np.asarray(trajectory.segments[-1].end, float),
+                                  instances=cfg.scheduling.instances),
         "controller": lambda: build(cfg.controller, vehicle=vehicle),
         "run": lambda: SafetyNode(cfg.run.abort_tracking_error_m, period_s=SAFETY_PERIOD_S),
     }
@@ -190,7 +198,15 @@ def build_nodes(cfg: VitlConfig, graph: Graph, dt_s: float, names: list[str] | N
         else:
             raise ConfigError(f"pipeline {graph.name}: node {n.name!r} is built from {n.built_from!r}, which is no "
                               f"group of nodes (one of hardware, {', '.join(makers)}, nodes.<name>)")
-    return vehicle, trajectory, built
+    if faults is None:
+        faults = make_faults(cfg, emulate_processes=True)
+    return vehicle, trajectory, wrap(built, faults)
+
+
+def make_faults(cfg: VitlConfig, emulate_processes: bool):
+    """The config's fault plan (``faults``); ``emulate_processes``: simulated time's stand-in for a process fault."""
+    return build(cfg.faults, emulate_processes=emulate_processes,
+                 inference_s=float(getattr(cfg.perception, "inference_s", 0.0)))
 
 
 def role_nodes(graph: Graph, role: str) -> list[str]:

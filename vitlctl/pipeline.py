@@ -23,7 +23,7 @@ from vitlctl.config import ConfigError, build, validate
 from vitlctl.config.schema import VitlConfig
 from vitlctl.core.trajectory import Trajectory
 from vitlctl.evaluation import align, consistency_of, evaluate, nees_series
-from vitlctl.graph import Graph, build_nodes, check_graph, load_graph
+from vitlctl.graph import Graph, build_nodes, check_graph, load_graph, make_faults
 from vitlctl.nodes.base import Node
 from vitlctl.nodes.mission import MissionNode
 from vitlctl.nodes.safety import SafetyNode
@@ -42,6 +42,7 @@ class Flight:
     nodes: list[Node]
     mission: MissionNode
     graph: Graph
+    faults: Any = None  # the fault plan (vitlctl.faults.FaultPlan)
 
 
 def fix_delay_bound_s(cfg: VitlConfig) -> float:
@@ -75,13 +76,59 @@ def check_timing(cfg: VitlConfig) -> None:
             f"be rejected as stale - set it to at least {math.ceil(bound * 100) / 100:g}")
 
 
-def build_flight(cfg: VitlConfig) -> Flight:
-    """Every node of the flight graph, from its config group (``graph.build_nodes``)."""
+def check_mission(cfg: VitlConfig, trajectory: Trajectory) -> None:
+    """Refuse a mission that leaves the flight volume or outlasts the run (one line naming the key)."""
+    limit = float(cfg.runtime.max_duration_s)
+    needed = trajectory.duration_s + cfg.mission.settle_s
+    if needed > limit:
+        raise ConfigError(f"runtime.max_duration_s: the mission takes {needed:.1f} s (with mission.settle_s), longer "
+                          f"than the run may last ({limit:g} s); the vehicle would be stopped in the air")
+    fs = cfg.failsafe
+    if not fs.geofence:
+        return
+    lo = np.asarray(fs.geofence_min_m, float) + fs.geofence_margin_m
+    hi = np.asarray(fs.geofence_max_m, float) - fs.geofence_margin_m
+    t = np.arange(0.0, trajectory.duration_s + 1e-9, 0.05)
+    pos = trajectory.sample(t).pos
+    out = np.flatnonzero(np.any((pos < lo) | (pos > hi), axis=1))
+    if out.size:
+        k = int(out[0])
+        x = pos[k]
+        raise ConfigError(f"failsafe.geofence_max_m: the mission leaves the flight volume (less "
+                          f"failsafe.geofence_margin_m = {fs.geofence_margin_m:g} m) at {t[k]:.1f} s, at "
+                          f"({x[0]:.2f}, {x[1]:.2f}, {x[2]:.2f}) m in the ship frame; the volume is "
+                          f"{list(fs.geofence_min_m)} .. {list(fs.geofence_max_m)} (widen failsafe.geofence_min_m / _max_m to fly it)")
+
+
+def check_failsafe(cfg: VitlConfig) -> None:
+    """Cross-group failsafe rules: instances it can count, an instance timeout longer than an instance's frames."""
+    fs, sched = cfg.failsafe, cfg.scheduling
+    if fs.min_instances > sched.instances:
+        raise ConfigError(f"failsafe.min_instances: {fs.min_instances} is more than the scheduling.instances "
+                          f"({sched.instances}) the flight runs; it would land at once")
+    if cfg.faults.kind == "instance_kill" and cfg.faults.instance >= sched.instances:
+        raise ConfigError(f"faults.instance: {cfg.faults.instance} names no instance (scheduling.instances="
+                          f"{sched.instances}: 0 to {sched.instances - 1}, or -1 for every one)")
+    every = sched.instances / sched.rate_hz  # an instance's frame period
+    if fs.min_instances > 1 and fs.instance_timeout_s < 1.5 * every:
+        raise ConfigError(f"failsafe.instance_timeout_s: {fs.instance_timeout_s:g} s is under 1.5 frames of one "
+                          f"instance ({every:g} s each at scheduling.rate_hz={sched.rate_hz:g} over "
+                          f"{sched.instances}); a healthy instance would count as lost")
+
+
+def build_flight(cfg: VitlConfig, faults=None) -> Flight:
+    """Every node of the flight graph, from its config group (``graph.build_nodes``); ``faults``: the fault plan
+    (default: the config's, as simulated time injects it)."""
     check_timing(cfg)
+    check_failsafe(cfg)
     runtime = build(cfg.runtime)
     graph = load_graph(cfg.run.pipeline)
-    vehicle, trajectory, built = build_nodes(cfg, graph, runtime.dt_s, substeps=getattr(cfg.runtime, "plant_substeps", 1))
-    return Flight(cfg, vehicle, trajectory, runtime, check_graph(graph, built), built["mission"], graph)
+    if faults is None:
+        faults = make_faults(cfg, emulate_processes=True)
+    vehicle, trajectory, built = build_nodes(cfg, graph, runtime.dt_s, substeps=getattr(cfg.runtime, "plant_substeps", 1),
+                                             faults=faults)
+    check_mission(cfg, trajectory)
+    return Flight(cfg, vehicle, trajectory, runtime, check_graph(graph, built), built["mission"], graph, faults)
 
 
 class Collector:
@@ -227,6 +274,7 @@ def run_flight(cfg: DictConfig, out_dir: Path, record: bool | None = None, extra
     if perception:
         metrics["timing"] = as_json(perception)
     add_node_summaries(metrics, summaries)
+    metrics["faults"] = flight.faults.summary()
     metrics.update(
         {
             "duration_s": outcome.t_end,
@@ -238,6 +286,26 @@ def run_flight(cfg: DictConfig, out_dir: Path, record: bool | None = None, extra
     )
     (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
     return FlightResult(metrics, out_dir, counts, series)
+
+
+def read_segments(run_dir: Path, topics: list[str]) -> dict[str, dict[str, np.ndarray]]:
+    """A run's log: ``flight.mcap`` and the segments a restarted recorder wrote after it (``flight.1.mcap``, ...),
+    each read up to its last complete record (a killed recorder's file has no footer), joined per topic."""
+    from vitlctl.records import read_topics
+
+    paths = [run_dir / "flight.mcap"]
+    k = 1
+    while (run_dir / f"flight.{k}.mcap").is_file():
+        paths.append(run_dir / f"flight.{k}.mcap")
+        k += 1
+    parts = [read_topics(p, topics, recover=True) for p in paths if p.is_file()]
+    if len(parts) == 1:
+        return parts[0]
+    out: dict[str, dict[str, np.ndarray]] = {}
+    for name in {n for part in parts for n in part}:
+        have = [part[name] for part in parts if name in part]
+        out[name] = {f: np.concatenate([h[f] for h in have]) for f in have[0]}
+    return out
 
 
 def run_flight_realtime(typed: VitlConfig, out_dir: Path, kill_instance_at: tuple[int, float] | None = None,
@@ -263,7 +331,7 @@ def run_flight_realtime(typed: VitlConfig, out_dir: Path, kill_instance_at: tupl
     wall0 = time.perf_counter()
     info = Supervisor(typed, out_dir, console).run(kill_instance_at=kill_instance_at, taps=taps, control=control)
     wall = time.perf_counter() - wall0
-    topics = read_topics(out_dir / "flight.mcap", ["truth", "estimate", "desired", "command", "estimate_cov", "fix", "dkf"])
+    topics = read_segments(out_dir, ["truth", "estimate", "desired", "command", "estimate_cov", "fix", "dkf"])
     missing = [k for k in ("truth", "estimate", "desired", "command") if k not in topics]
     if missing:
         from vitlctl.records.mcap_log import RecordingError
@@ -306,6 +374,8 @@ def run_flight_realtime(typed: VitlConfig, out_dir: Path, kill_instance_at: tupl
         "processes": {name: {"runs": r, "cpu_s": float(status[name].get("cpu_s", float("nan")))}
                       for name, r in runs.items()},  # what each ran and the CPU it used
         "events": [list(e) for e in info.events],
+        "faults": {"kind": typed.faults.kind, "at_s": typed.faults.at_s, "duration_s": typed.faults.duration_s,
+                   "injected": [list(e) for e in info.events if e[1] == "fault_injected"]},
     })
     (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
     return FlightResult(metrics, out_dir, {})

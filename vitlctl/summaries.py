@@ -37,8 +37,11 @@ class FilterSummary(_Record):
     fixes_applied: int = 0
     mode: str = ""  # dkf.mode: delayed or naive
     imu_out_of_order: int = 0
+    imu_rejected: int = 0  # IMU samples not finite (not propagated)
     resets: int = 0
     held: int = 0  # fixes stamped ahead of the IMU time, held until the IMU stream reached them
+    backup_fixes: int = 0  # backup-source (motion capture) poses fused after a vision failsafe
+    imu_filled: int = 0  # IMU periods bridged on the last good sample during a gap
 
 
 @dataclass
@@ -46,9 +49,17 @@ class FailsafeSummary(_Record):
     """Whether the flight computer's failsafe fired, why and when (``metrics.json``: ``failsafe``)."""
 
     fired: bool
-    reason: str | None = None  # vision_timeout, position_sigma
+    reason: str | None = None  # vision_timeout, instances, position_sigma, geofence, imu
     t_s: float | None = None
     detail: str | None = None
+    action: str | None = None  # land_here, land_at
+    backup: str = "none"  # the pose source the filter switched to
+    vision_outages: int = 0  # times the freshest accepted fix grew older than half the vision timeout
+    vision_recoveries: int = 0  # of those, the times an accepted fix came again
+    imu_gaps: int = 0  # IMU gaps longer than imu_gap_periods sample periods
+    imu_longest_gap_s: float = 0.0
+    imu_bad: int = 0  # IMU samples not finite or out of range
+    geofence_breaches: int = 0  # checks that found the estimate or motion capture outside the box
 
 
 @dataclass

@@ -216,13 +216,16 @@ class LinkEmulator:
         self.sent = 0
         self.lost = 0
 
-    def push(self, now: float, topic: str, msg: Any) -> None:
+    def push(self, now: float, topic: str, msg: Any, hold_until: float | None = None) -> None:
+        """Send ``msg``: delivered after the sampled delay, or lost; ``hold_until``: not before then (a blackout
+        the link rides out, as TCP delivers late what it could not send)."""
         d = self.model.sample(self.rng)
         if d is None:
             self.lost += 1
             return
         self._seq += 1
-        heapq.heappush(self._heap, (now + d, self._seq, topic, msg))
+        due = now + d if hold_until is None else max(now + d, hold_until)
+        heapq.heappush(self._heap, (due, self._seq, topic, msg))
 
     def due(self, now: float) -> list[tuple[str, Any]]:
         out = []

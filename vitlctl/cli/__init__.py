@@ -11,13 +11,15 @@ from __future__ import annotations
 
 import typer
 
-from vitlctl.cli import bench, flight, report, soak
+from vitlctl.cli import bench, campaign, flight, report, soak
 from vitlctl.config import ensure_registered
 from vitlctl.console import PASS_THROUGH
 
 app = typer.Typer(no_args_is_help=True, add_completion=False, help="Vision-in-the-loop validation of ship-based UAV flight.")
 bench_app = typer.Typer(no_args_is_help=True, help="Benchmarks: print a table and write JSON.")
 app.add_typer(bench_app, name="bench")
+campaign_app = typer.Typer(no_args_is_help=True, help="Campaigns: many flights, one verdict each; a table and JSON.")
+app.add_typer(campaign_app, name="campaign")
 
 
 def _register_subcommands() -> None:
@@ -46,6 +48,7 @@ def _register_commands() -> None:
     bench_app.command("accuracy", context_settings=PASS_THROUGH)(bench.bench_accuracy_cmd)
     bench_app.command("inference", context_settings=PASS_THROUGH)(bench.bench_inference_cmd)
     app.command("soak", context_settings=PASS_THROUGH)(soak.soak)
+    campaign_app.command("faults", context_settings=PASS_THROUGH)(campaign.campaign_faults)
     app.command("report")(report.report)
 
 

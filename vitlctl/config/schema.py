@@ -22,11 +22,12 @@ from typing import Any
 
 from omegaconf import MISSING
 
-from vitlctl.config import camera, controller, estimator, failsafe, perception, renderer, runtime, scheduling, vehicle
+from vitlctl.config import camera, controller, estimator, failsafe, faults, perception, renderer, runtime, scheduling, vehicle
 from vitlctl.config.camera import CameraConfig
 from vitlctl.config.controller import GeometricControllerConfig
 from vitlctl.config.estimator import DkfEstimatorConfig, MocapEstimatorConfig, TruthEstimatorConfig
 from vitlctl.config.failsafe import FailsafeConfig
+from vitlctl.config.faults import FaultsConfig
 from vitlctl.config.fields import fld
 from vitlctl.config.mission import LegConfig, MissionConfig
 from vitlctl.config.perception import OraclePerceptionConfig, TnnmoPerceptionConfig
@@ -38,7 +39,7 @@ from vitlctl.config.scheduling import GridSchedulingConfig
 from vitlctl.config.vehicle import VehicleConfig
 from vitlctl.config.viewer import ViewerConfig
 
-GROUP_MODULES = (vehicle, controller, estimator, runtime, perception, scheduling, renderer, failsafe, camera)
+GROUP_MODULES = (vehicle, controller, estimator, runtime, perception, scheduling, renderer, failsafe, faults, camera)
 
 
 @dataclass
@@ -55,6 +56,7 @@ class VitlConfig:
     renderer: Any = MISSING
     camera: CameraConfig = MISSING  # intrinsics and T_BC: the renderer, the perception, the filter and the GUI use it
     failsafe: FailsafeConfig = MISSING
+    faults: FaultsConfig = MISSING  # one fault injected at a configured time (faults=none: nothing)
     mission: MissionConfig = field(default_factory=MissionConfig)
     ship: ShipConfig = field(default_factory=ShipConfig)
     run: RunConfig = field(default_factory=RunConfig)

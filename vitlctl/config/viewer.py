@@ -37,23 +37,9 @@ class ViewerConfig:
     )
     camera_width_px: int = fld(320, "width of the camera frame shown in the frustum (downscaled)", unit="px", gt=0)
     max_splats: int = fld(200000, "most 3DGS Gaussians sent to the browser (a larger .ply is subsampled)", gt=0)
-    volume_min_m: list[float] = fld(
-        [-9.0, -3.5, 0.0],
-        "low corner of the flight volume a plan must stay in, in S (the lab hall over the flight deck)",
-        unit="m",
-        length=3,
-    )
-    volume_max_m: list[float] = fld([3.0, 3.5, 3.0], "high corner of the flight volume, in S", unit="m", length=3)
     max_speed_mps: float = fld(1.5, "highest horizontal speed a plan may ask of the vehicle", unit="m/s", gt=0)
     max_climb_speed_mps: float = fld(0.8, "highest vertical speed a plan may ask", unit="m/s", gt=0)
     max_accel_mps2: float = fld(2.0, "highest acceleration a plan may ask", unit="m/s^2", gt=0)
     max_thrust_fraction: float = fld(0.8, "share of the rotors' full thrust a plan may need at its peak", gt=0, le=1)
     runs_dir: str = fld("runs", "folder under which flights started from the GUI write runs/<date>/<time>-<mission>")
     keep_open: bool = fld(True, "after a `vitlctl fly ... gui=true` flight, keep serving until Ctrl-C")
-
-    def check(self) -> list[str]:
-        errs = []
-        for axis, lo, hi in zip("xyz", self.volume_min_m, self.volume_max_m):
-            if lo >= hi:
-                errs.append(f"volume_max_m: {axis} = {hi} must exceed volume_min_m's {lo}")
-        return errs

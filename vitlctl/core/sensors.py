@@ -143,3 +143,17 @@ def oracle_fix_noise(p_sc, r_sc, reference_s, depth_frac: float, lateral_frac, s
     t[3:, 3:] = np.eye(3)
     cov = t @ c @ t.T
     return p, r, 0.5 * (cov + cov.T)
+
+
+def imu_sample_ok(gyro, accel, max_accel: float, max_rate: float) -> bool:
+    """A finite IMU sample within the sensor's range: every |accel| <= ``max_accel`` [m/s^2], every |gyro| <=
+    ``max_rate`` [rad/s] (a NaN fails every comparison).  Pure and cheap: it runs on every 200 Hz sample."""
+    if len(accel) != 3 or len(gyro) != 3:
+        return False
+    for v in accel:
+        if not -max_accel <= v <= max_accel:
+            return False
+    for v in gyro:
+        if not -max_rate <= v <= max_rate:
+            return False
+    return True

@@ -216,7 +216,8 @@ def land_after(traj: Trajectory, t: float, climb_speed_mps: float, accel_limit_m
 
 
 def stop_and_land(traj: Trajectory, t: float, climb_speed_mps: float, accel_limit_mps2: float, ground_z_m: float,
-                  hover_s: float = 1.0, land_push_m: float = 0.0, phase: str = "stop") -> Trajectory:
+                  hover_s: float = 1.0, land_push_m: float = 0.0, phase: str = "stop", then_to=None,
+                  speed_mps: float = 0.5) -> Trajectory:
     """The trajectory up to ``t``, then a smooth stop as soon as the limits allow, a hover and a landing there.
 
     What a failsafe flies: unlike ``land_after`` it does not finish the
@@ -225,7 +226,10 @@ def stop_and_land(traj: Trajectory, t: float, climb_speed_mps: float, accel_limi
     controller's feed-forward sees no step) to rest, over the shortest
     duration (at least 1 s, in 0.1 s steps) whose peak acceleration stays within
     ``accel_limit_mps2``; it comes to rest half-way along what the velocity at
-    ``t`` would cover in that time.  A landing already under way is kept.
+    ``t`` would cover in that time.  With ``then_to`` (x, y in S) it then flies at
+    the height where it stopped to above that point (a ``return`` move, rest to
+    rest within ``speed_mps`` and the acceleration limit) and lands there.  A
+    landing already under way is kept.
     """
     idx = int(traj.segment_index(np.array([t]))[0])
     if idx >= len(traj.segments) or traj.segments[idx].phase == "land":
@@ -256,6 +260,13 @@ def stop_and_land(traj: Trajectory, t: float, climb_speed_mps: float, accel_limi
         here = tuple(map(float, p1))
         keep.append(Segment(phase, t, float(T), tuple(map(float, p0)), here, tuple(map(tuple, coef))))
         t1 = t + float(T)
+    if then_to is not None:
+        goal = (float(then_to[0]), float(then_to[1]), here[2])
+        dist = float(np.linalg.norm(np.subtract(goal, here)))
+        if dist > 1e-3:
+            T = move_duration(dist, speed_mps, accel_limit_mps2)
+            keep.append(Segment("return", t1, T, here, goal))
+            here, t1 = goal, t1 + T
     return _hover_and_land(traj, keep, here, t1, hover_s, ground_z_m, land_push_m, climb_speed_mps, accel_limit_mps2)
 
 

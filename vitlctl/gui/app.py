@@ -79,6 +79,7 @@ class GuiApp:
 
         v = typed.viewer
         self.viewer = v
+        self.limits = PlanLimits.from_config(v, typed.failsafe)  # the flight volume: the geofence less its margin
         self.replay = replay
         self.server = viser.ViserServer(
             host=host or v.host, port=v.port if port is None else port, label="vitlctl", verbose=False
@@ -97,7 +98,7 @@ class GuiApp:
             self.server,
             build_ship(),
             camera,
-            (np.asarray(v.volume_min_m), np.asarray(v.volume_max_m)),
+            (np.asarray(self.limits.volume_min_m), np.asarray(self.limits.volume_max_m)),
             sea_rgb=tuple(appearance.sea_rgb) if appearance else (0.06, 0.19, 0.28),
             splats=splats,
             splat_pose=pose,
@@ -125,7 +126,7 @@ class GuiApp:
                     mission_names=names,
                     initial=initial,
                     base_overrides=list(base_overrides),
-                    limits=PlanLimits.from_viewer(v),
+                    limits=self.limits,
                     runner=self.runner,
                     on_plan=self._draw_plan,
                     start_flight=self.start_flight,

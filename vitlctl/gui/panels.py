@@ -50,6 +50,7 @@ def status_markdown(snap: Snapshot, mae: dict[str, Errors] | None, buffer_note: 
         dkf += f" (last: {snap.last_rejection})"
     rows = [
         ("mission phase", f"**{snap.phase}**"),
+        ("failsafe", snap.failsafe if snap.failsafe == "watching" else f"**{snap.failsafe}**"),
         ("time", f"{snap.t:.2f} s"),
         (
             "vision",

@@ -19,6 +19,7 @@ from vitlctl.config.mission import MissionConfig
 from vitlctl.config.vehicle import VehicleConfig
 from vitlctl.core.trajectory import Trajectory
 from vitlctl.frames import G
+from vitlctl.config.failsafe import FailsafeConfig
 from vitlctl.config.viewer import ViewerConfig
 from vitlctl.nodes.mission import plan
 
@@ -47,10 +48,13 @@ class PlanLimits:
     max_thrust_fraction: float
 
     @staticmethod
-    def from_viewer(cfg: ViewerConfig) -> "PlanLimits":
+    def from_config(cfg: ViewerConfig, failsafe: FailsafeConfig) -> "PlanLimits":
+        """The viewer's limits on speed, acceleration and thrust; the flight volume is the failsafe's geofence
+        less its margin (the one volume: what the GUI lets a plan use is what the flight refuses to leave)."""
+        m = float(failsafe.geofence_margin_m)
         return PlanLimits(
-            tuple(map(float, cfg.volume_min_m)),
-            tuple(map(float, cfg.volume_max_m)),
+            tuple(float(v) + m for v in failsafe.geofence_min_m),
+            tuple(float(v) - m for v in failsafe.geofence_max_m),
             float(cfg.max_speed_mps),
             float(cfg.max_climb_speed_mps),
             float(cfg.max_accel_mps2),

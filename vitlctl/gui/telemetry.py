@@ -148,6 +148,18 @@ class Snapshot:
     fixes_rejected: int
     last_rejection: str
     events: tuple[tuple[float, str, str], ...] = field(default_factory=tuple)
+    failsafe: str = "watching"  # the failsafe's state: watching, or what fired, when, and what it does
+
+
+def failsafe_state(events) -> str:
+    """The failsafe's state from the flight's events so far (pure): ``watching`` until one fires."""
+    fired = [(t, k, d) for t, k, d in events if k.startswith("failsafe_") and k != "failsafe_landing"]
+    if not fired:
+        return "watching"
+    t, kind, detail = fired[0]
+    backup = any(k == "backup_source" for _t, k, _d in events)
+    action = detail.rpartition(": ")[2] if ": " in detail else "landing"
+    return f"{kind.removeprefix('failsafe_')} at {t:.1f} s: {action}" + (" (on motion capture)" if backup else "")
 
 
 @dataclass(frozen=True)
@@ -359,6 +371,7 @@ class Telemetry:
             fixes_rejected=n_rej,
             last_rejection=self.rejections[n_rej - 1] if n_rej else "",
             events=tuple(self.events[max(0, n_ev - 5) : n_ev]),
+            failsafe=failsafe_state(self.events[:n_ev]),
         )
 
     def trails(self, t: float, trail_s: float) -> dict[str, np.ndarray]:

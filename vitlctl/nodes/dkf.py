@@ -8,11 +8,12 @@ from collections import Counter
 import numpy as np
 
 from vitlctl.config.estimator import DkfEstimatorConfig
+from vitlctl.config.failsafe import FailsafeConfig
 from vitlctl.core import dkf as dkf_core
-from vitlctl.core.sensors import ImuNoise
+from vitlctl.core.sensors import ImuNoise, imu_sample_ok
 from vitlctl.estimation.dkf import CHECK_REASON, DelayedKalmanFilter
 from vitlctl.frames import Pose
-from vitlctl.messages import Covariance, Event, FixOutcome, PoseMeasurement
+from vitlctl.messages import Covariance, Event, FixOutcome, ImuSample, PoseMeasurement
 from vitlctl.nodes.base import Bus, Node
 from vitlctl.scene.camera import Camera
 from vitlctl.vehicle import Quadrotor
@@ -34,11 +35,37 @@ class DkfEstimator(Node):
     """
 
     name = "estimator"
-    subscribes = ("imu", "fix")
+    subscribes = ("imu", "fix", "command")
+    optional = ("command",)  # the controller's, for bridging an IMU gap on the vehicle model
     publishes = ("estimate", "estimate_cov", "dkf", "events")
 
-    def __init__(self, cfg: DkfEstimatorConfig, vehicle: Quadrotor, ship: Pose, period_s: float, camera: Camera):
+    def __init__(self, cfg: DkfEstimatorConfig, vehicle: Quadrotor, ship: Pose, period_s: float, camera: Camera,
+                 failsafe: FailsafeConfig | None = None):
         self.cfg = cfg
+        self.ship = ship
+        self.marker_offset = np.asarray(vehicle.marker_offset, float)
+        self.backup = failsafe.backup if failsafe is not None else "none"
+        if self.backup == "mocap":  # after a vision failsafe, motion capture poses are fused as fixes
+            self.subscribes = (*type(self).subscribes, "failsafe", "mocap")
+            self.optional = (*type(self).optional, "mocap")
+            self.backup_every = 1.0 / failsafe.backup_rate_hz
+            sp, sr = failsafe.backup_position_sigma_m, math.radians(failsafe.backup_attitude_sigma_deg)
+            self.backup_cov = np.diag([sp**2] * 3 + [sr**2] * 3)
+        self.on_backup = False
+        self.backup_fixes = 0
+        self._next_backup_t = -math.inf
+        self.imu_limits = ((failsafe.imu_max_accel_mps2, math.radians(failsafe.imu_max_rate_dps))
+                           if failsafe is not None else (1e12, 1e12))
+        self.imu_rejected = 0
+        # an IMU gap longer than this is bridged on the last good sample (zero-order hold), period by period
+        self.gap_fill_s = (failsafe.imu_gap_periods if failsafe is not None else 4) * period_s + 1e-9
+        self._last_imu = None
+        self.imu_filled = 0
+        self.mass = float(vehicle.mass)
+        self.inertia = np.asarray(vehicle.inertia, float)
+        self.inertia_inv = np.asarray(vehicle.inertia_inv, float)
+        self._command = None  # the controller's latest (thrust, moment)
+        self._gap_omega = None  # the body rate the model carries through a gap
         self.period_s = period_s
         self.T_BC = camera.T_BC
         self.noise = ImuNoise(cfg.gyro_noise_density, cfg.accel_noise_density, cfg.gyro_bias_walk, cfg.accel_bias_walk)
@@ -109,8 +136,40 @@ class DkfEstimator(Node):
                 f"{self.cfg.reset_gated_fixes}+ consecutive fixes gated over {self.cfg.reset_gated_s:g} s+: attitude and "
                 f"position reset to the fix captured at {out.t:.3f} s (NIS {out.nis:.1f}); reset {self.filter.resets}")))
 
+    def _backup_fix(self, m) -> PoseMeasurement | None:
+        """A motion-capture pose as a camera pose fix (the body pose in S through T_BC), at backup_rate_hz."""
+        if float(m.t) < self._next_backup_t:
+            return None
+        self._next_backup_t = float(m.t) + self.backup_every - 1e-9
+        r_wb = np.asarray(m.R, float)
+        p_sb = self.ship.R.T @ (np.asarray(m.p, float) - r_wb @ self.marker_offset - self.ship.p)
+        r_sb = self.ship.R.T @ r_wb
+        self.backup_fixes += 1
+        return PoseMeasurement(float(m.t), p_sb + r_sb @ self.T_BC.p, r_sb @ self.T_BC.R, self.backup_cov.copy(),
+                               "mocap", -2)
+
     def on_message(self, topic: str, msg, t: float) -> None:
+        if topic == "failsafe":
+            if msg.backup == "mocap" and self.backup == "mocap" and not self.on_backup:
+                self.on_backup = True
+                self._events.append(Event(t, "backup_source", "the filter fuses motion capture from now on"))
+            return
+        if topic == "command":
+            self._command = msg
+            return
+        if topic == "mocap":
+            if not self.on_backup:
+                return
+            msg = self._backup_fix(msg)
+            if msg is None:
+                return
+            topic = "fix"
         if topic == "imu":
+            if not imu_sample_ok(msg.gyro, msg.accel, *self.imu_limits):
+                self.imu_rejected += 1  # not propagated: the gap it leaves is bridged on the last good sample
+                return
+            self._last_imu = msg
+            self._gap_omega = None
             if self.filter is not None:
                 for out in self.filter.predict(msg):
                     self._record(out, -1)
@@ -119,6 +178,13 @@ class DkfEstimator(Node):
                     self._record(self.filter.fuse(fix), fix.instance)
             return
         fix: PoseMeasurement = msg
+        if _time_of(fix) > t + self.cfg.future_tolerance_s:  # stamped after it arrived: the sender's clock is off
+            if self.filter is None:
+                self.rejected_before_start["future"] += 1
+                self._pending.append(FixOutcome(_time_of(fix), t, "rejected", "future", math.nan, fix.instance))
+            else:
+                self._record(self.filter._reject("future", _time_of(fix)), fix.instance)
+            return
         if self.filter is None:
             problem = self._first_fix_problem(fix)
             if problem:
@@ -156,7 +222,32 @@ class DkfEstimator(Node):
 
     # -------------------------------------------------------------- outputs
 
+    def _bridge_gap(self, t: float) -> None:
+        """No good IMU sample for ``gap_fill_s``: propagate to ``t`` a period at a time on the samples the vehicle
+        model gives for the controller's latest command (specific force thrust / m along b3; the body rate from
+        the last good gyro reading under the commanded moment, J w' = M - w x J w).  A frozen estimate, or one
+        coasting on a held sample, would have the controller fly the vehicle into the deck within the gap."""
+        f, last, cmd = self.filter, self._last_imu, self._command
+        if self._gap_omega is None:
+            self._gap_omega = np.asarray(last.gyro, float).copy()
+        dt = self.period_s
+        while t - f.t > self.gap_fill_s:
+            w = self._gap_omega
+            if cmd is not None:
+                accel = np.array([0.0, 0.0, float(cmd.thrust) / self.mass])
+                m = np.asarray(cmd.moment, float)
+                w = w + dt * (self.inertia_inv @ (m - np.cross(w, self.inertia @ w)))
+                self._gap_omega = w
+            else:
+                accel = np.asarray(last.accel, float)
+            for out in f.predict(ImuSample(f.t + dt, w.copy(), accel)):
+                self._record(out, -1)
+            self.imu_filled += 1
+
     def tick(self, t: float, bus: Bus) -> None:
+        f = self.filter
+        if f is not None and self._last_imu is not None and f.t == f.t and t - f.t > self.gap_fill_s:
+            self._bridge_gap(t)
         for out in self._pending:
             bus.publish("dkf", out)
         self._pending.clear()
@@ -174,11 +265,14 @@ class DkfEstimator(Node):
     def summary(self) -> FilterSummary:
         """Fix bookkeeping for metrics.json."""
         if self.filter is None:
-            return FilterSummary(started=False, rejected=dict(self.rejected_before_start))
+            return FilterSummary(started=False, rejected=dict(self.rejected_before_start),
+                                 imu_rejected=self.imu_rejected)
         c = self.filter.counts()
         rejected = {k: v + self.rejected_before_start.get(k, 0) for k, v in c["rejected"].items()}
         return FilterSummary(started=True, fixes_applied=c["applied"], rejected=rejected, mode=self.cfg.mode,
-                             imu_out_of_order=c["imu_out_of_order"], resets=c["resets"], held=self.held)
+                             imu_out_of_order=c["imu_out_of_order"], imu_rejected=self.imu_rejected,
+                             resets=c["resets"], held=self.held, backup_fixes=self.backup_fixes,
+                             imu_filled=self.imu_filled)
 
 
 def _time_of(fix: PoseMeasurement) -> float:

@@ -21,7 +21,8 @@ class TruthEstimator(Node):
     subscribes = ("truth",)
     publishes = ("estimate",)
 
-    def __init__(self, cfg: TruthEstimatorConfig, vehicle: Quadrotor, ship: Pose, period_s: float, camera=None):
+    def __init__(self, cfg: TruthEstimatorConfig, vehicle: Quadrotor, ship: Pose, period_s: float, camera=None,
+                 failsafe=None):
         self.period_s = period_s
         self.state: State | None = None
         self._zero3 = np.zeros(3)
@@ -49,7 +50,8 @@ class MocapEstimator(Node):
     subscribes = ("mocap", "imu")
     publishes = ("estimate",)
 
-    def __init__(self, cfg: MocapEstimatorConfig, vehicle: Quadrotor, ship: Pose, period_s: float, camera=None):
+    def __init__(self, cfg: MocapEstimatorConfig, vehicle: Quadrotor, ship: Pose, period_s: float, camera=None,
+                 failsafe=None):
         self.period_s = period_s
         self.offset = vehicle.marker_offset
         self.ship = ship

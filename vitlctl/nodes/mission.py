@@ -6,7 +6,8 @@ import numpy as np
 
 from vitlctl.config.mission import MissionConfig
 from vitlctl.core.trajectory import Leg, Trajectory, land_after, plan_mission, stop_and_land
-from vitlctl.messages import Desired, Event
+from vitlctl.messages import Desired, Event, Failsafe
+from vitlctl.nodes.failsafe import STOP_REASONS
 from vitlctl.nodes.base import Bus, Node
 
 
@@ -46,8 +47,10 @@ class MissionNode(Node):
     publishes = ("desired", "events")
 
     def __init__(self, cfg: MissionConfig, trajectory: Trajectory, period_s: float, gear_height_m: float = 0.0,
-                 wait_for_fix: bool = False):
+                 wait_for_fix: bool = False, failsafe_hover_s: float = 1.0, return_speed_mps: float = 0.5):
         self.cfg = cfg
+        self.failsafe_hover_s = failsafe_hover_s
+        self.return_speed_mps = return_speed_mps
         self.armed = not wait_for_fix
         self.first_fix_t = float("nan")  # filter time of the first accepted fix
         self.last_fix_t = float("nan")  # filter time of the latest
@@ -59,8 +62,8 @@ class MissionNode(Node):
         self._use(trajectory)
         self.phase = self._names[0]
         self._land_requested = False
-        self._stop_requested: Event | None = None
-        self.failsafe: Event | None = None  # the failsafe that made this mission stop and land
+        self._stop_requested: Failsafe | None = None
+        self.failsafe: Failsafe | None = None  # the failsafe that made this mission stop and land
 
     def _use(self, trajectory: Trajectory) -> None:
         self.trajectory = trajectory
@@ -111,10 +114,14 @@ class MissionNode(Node):
         if self._stop_requested is not None:
             self.failsafe, self._stop_requested = self._stop_requested, None
             self._land_requested = False
+            fs = self.failsafe
+            then_to = fs.target[:2] if fs.action == "land_at" else None
             self._use(stop_and_land(self.trajectory, t, self.cfg.climb_speed_mps, self.cfg.accel_limit_mps2,
-                                    self.gear_height_m, land_push_m=self.cfg.land_push_m))
-            bus.publish("events", Event(t_flight, "failsafe_landing", f"{self.failsafe.kind}: stopping after {self.phase}, "
-                                                               f"landing there"))
+                                    self.gear_height_m, hover_s=self.failsafe_hover_s, land_push_m=self.cfg.land_push_m,
+                                    then_to=then_to, speed_mps=self.return_speed_mps))
+            where = "there" if then_to is None else f"at ({then_to[0]:.2f}, {then_to[1]:.2f}) m"
+            bus.publish("events", Event(t_flight, "failsafe_landing", f"{fs.reason}: stopping during {self.phase}, "
+                                                                      f"landing {where}"))
         if self._land_requested:
             self._land_requested = False
             self._use(land_after(self.trajectory, t, self.cfg.climb_speed_mps, self.cfg.accel_limit_mps2,
@@ -141,4 +148,4 @@ class MissionNode(Node):
         """The stop reason once the (possibly re-planned) mission has ended: a failsafe's landing or the mission's."""
         if not self.complete(t):
             return None
-        return "failsafe_landed" if self.failsafe is not None else "mission_complete"
+        return STOP_REASONS[self.failsafe.reason] if self.failsafe is not None else "mission_complete"

@@ -19,12 +19,14 @@ from __future__ import annotations
 import numpy as np
 
 from vitlctl.messages import Desired, Event, State
+from vitlctl.nodes.failsafe import STOP_REASONS as FAILSAFE_STOPS
 from vitlctl.nodes.base import Bus, Node
 from vitlctl.summaries import SafetySummary
 
 STOP_REASONS = ("diverged", "tracking_lost")
-# the events that end a flight (their kind is the stop reason): the mission's two ends and the safety stops
-FLIGHT_ENDS = ("mission_complete", "failsafe_landed", *STOP_REASONS)
+# the events that end a flight (their kind is the stop reason): the mission's ends (complete, or landed by a
+# failsafe: landed_failsafe_<reason>) and the safety stops
+FLIGHT_ENDS = ("mission_complete", *FAILSAFE_STOPS.values(), *STOP_REASONS)
 DIVERGED_LIMIT = 1e3
 
 

@@ -27,10 +27,12 @@ from vitlctl.runtime.wall import (
 def _role_nodes(spec: ProcessSpec):
     """This process's nodes (its role's in the graph) and a subscriber group per set of other processes, for
     exactly the topics its nodes read that other roles write."""
-    from vitlctl.graph import build_nodes, inputs, role_nodes, writers
+    from vitlctl.graph import build_nodes, inputs, make_faults, role_nodes, writers
 
     cfg, graph, procs = spec.config, spec.graph, list(spec.procs)
-    _vehicle, _trajectory, built = build_nodes(cfg, graph, cfg.runtime.dt_s, role_nodes(graph, spec.process.role.name))
+    # a process's fault (kill, stall) is the supervisor's to inject; the others ride on the nodes as in simulated time
+    _vehicle, _trajectory, built = build_nodes(cfg, graph, cfg.runtime.dt_s, role_nodes(graph, spec.process.role.name),
+                                               faults=make_faults(cfg, emulate_processes=False))
     by_endpoint: dict[tuple[str, ...], set[str]] = {}
     for topic, nodes in inputs(graph, built).items():
         for w in nodes:
@@ -50,6 +52,7 @@ def _writer_endpoints(spec: ProcessSpec, topic: str) -> list[str]:
     return [spec.endpoints[n] for n in sorted(names)]
 
 
+IMU_GAP_TICKS = 4  # a node process ticked by the IMU ticks on the wall clock after this many periods without a sample
 RUNNERS = {"nodes": "run_nodes", "ground": "run_ground", "instance": "run_instance", "recorder": "run_recorder"}
 
 
@@ -104,7 +107,8 @@ def run_nodes(spec: ProcessSpec) -> None:
     clock = _Clock(_wait_for_start(pub, control, name))
     bus = WallBus(nodes, pub, clock)
     fix_delays: list[float] = []
-    k = ticks = late = 0
+    k = ticks = late = gap_ticks = 0
+    last_tick = None
     finished = False
     next_status = 0.0
 
@@ -126,9 +130,10 @@ def run_nodes(spec: ProcessSpec) -> None:
             clock.sleep_until(k * rt.dt_s)
         for sub in others:
             for topic, msg in sub.drain():
+                arrival = clock.now()
                 if topic == "fix":
-                    fix_delays.append(clock.now() - msg.t)  # capture -> arrival at the filter
-                bus.deliver_local(topic, msg)
+                    fix_delays.append(arrival - msg.t)  # capture -> arrival at the filter
+                bus.deliver_local(topic, msg, arrival)  # as it arrived: a fix stamped later was never captured
         if by_imu:
             m = tick_sub.recv(timeout_ms=20)
             if m is not None:
@@ -137,9 +142,18 @@ def run_nodes(spec: ProcessSpec) -> None:
                     bus.now = msg.t
                 bus.deliver_local(topic, msg)
                 if topic == "imu":
+                    last_tick = msg.t
                     tick(msg.t, round(msg.t / rt.dt_s))  # the sample is the tick: its index on the 5 ms grid
                     if clock.now() - msg.t > 2 * rt.dt_s:  # the command left more than a period after it was due
                         late += 1
+            elif last_tick is not None and clock.now() - last_tick > IMU_GAP_TICKS * rt.dt_s:
+                # no IMU sample: the nodes tick on the wall clock meanwhile (the failsafe's IMU watchdog, the
+                # filter's bridge over the gap), on the 5 ms grid
+                k_now = int(clock.now() / rt.dt_s)
+                last_tick = k_now * rt.dt_s
+                bus.now = last_tick
+                tick(last_tick, k_now)
+                gap_ticks += 1
         else:
             if clock.now() - k * rt.dt_s > rt.dt_s:
                 late += 1
@@ -149,8 +163,8 @@ def run_nodes(spec: ProcessSpec) -> None:
         now = clock.now()
         if now >= next_status:
             next_status = now + 1.0 / rt.status_rate_hz
-            vals: dict = ({"imu_samples": ticks, "deadline_misses_200hz": late} if by_imu
-                          else {"ticks": ticks, "late_ticks": late})
+            vals: dict = ({"imu_samples": ticks - gap_ticks, "deadline_misses_200hz": late, "imu_gap_ticks": gap_ticks}
+                          if by_imu else {"ticks": ticks, "late_ticks": late})
             if fix_delays:
                 d = np.asarray(fix_delays)
                 vals.update({"fixes": int(d.size), "delay_mean_s": float(d.mean()),
@@ -195,6 +209,9 @@ def run_ground(spec: ProcessSpec) -> None:
     cam = renderer.camera
     sched = GridScheduler(cfg.scheduling.rate_hz, cfg.scheduling.instances, t0=cfg.scheduling.start_s)
     link = LinkEmulator(LinkModel(rt.link.latency_s, rt.link.jitter_s, rt.link.loss), component_rng(cfg.seed, "link"))
+    fault = cfg.faults
+    blackout = ((fault.at_s, fault.at_s + fault.duration_s) if fault.kind == "link_blackout"
+                else (float("inf"), float("inf")))
     mocap = Subscriber(ctx, _writer_endpoints(spec, "mocap"), ["mocap"], keys)
     rng = component_rng(cfg.seed, "ground-render")
     renderer.render(cam.pose_in_ship(Pose(np.eye(3), np.array([0.0, 0.0, 1.0]))))  # compile and warm up
@@ -233,7 +250,9 @@ def run_ground(spec: ProcessSpec) -> None:
                 frame = renderer.render(T_SC, rng)
                 render_s.append(time.perf_counter() - t_r)
                 rendered += 1
-                link.push(clock.now(), f"image.{k}", Image(latest.t, j, k, frame.image, T_SC.p, T_SC.R))
+                sent = clock.now()
+                hold = blackout[1] if blackout[0] <= sent < blackout[1] else None  # faults=link_blackout
+                link.push(sent, f"image.{k}", Image(latest.t, j, k, frame.image, T_SC.p, T_SC.R), hold_until=hold)
         for topic, msg in link.due(clock.now()):
             pub.send(topic, msg)
         if now >= next_status:
@@ -261,6 +280,7 @@ def run_instance(spec: ProcessSpec) -> None:
     rt = cfg.runtime
     k = spec.instance
     estimator = make_instance_estimator(cfg, k)
+    plan = instance_faults(cfg, k)
     _freeze_garbage()
     grounds = [spec.endpoints[p.name] for p in spec.procs if p.role.runs == "ground"]
     images = Subscriber(ctx, grounds, [f"image.{k}"], keys)
@@ -279,7 +299,8 @@ def run_instance(spec: ProcessSpec) -> None:
             if fix is None:
                 nofix += 1
             else:
-                pub.send("fix", fix)
+                for f, _delay in sorted(plan.fixes(fix, now, 0.0), key=lambda fd: fd[1]):  # a held burst: in order
+                    pub.send("fix", f)
                 done += 1
             dropped += len(images.drain())  # they arrived while this instance was busy
         if now >= next_status:
@@ -290,6 +311,21 @@ def run_instance(spec: ProcessSpec) -> None:
             if _stop_requested(control):
                 break
     ctx.destroy(linger=200)
+
+
+def instance_faults(cfg, instance: int):
+    """The fault plan an instance applies to its fixes (``vitlctl.faults``): blackouts and clock jumps on every
+    instance; bursts and first-fix faults on instance 0's fixes only (one burst, one first fix, as in simulated
+    time); a link blackout is the ground's link's, kills are the supervisor's."""
+    from dataclasses import replace
+
+    from vitlctl.faults import FaultPlan
+
+    fc = cfg.faults
+    per_flight = ("outlier_burst", "out_of_order_burst", "bad_first_fix", "nan_first_fix")
+    if fc.kind == "link_blackout" or (fc.kind in per_flight and instance != 0):
+        fc = replace(fc, kind="none")
+    return FaultPlan(fc, emulate_processes=False)
 
 
 def make_instance_estimator(cfg, instance: int):
@@ -332,8 +368,9 @@ def run_recorder(spec: ProcessSpec) -> None:
     ctx, pub, control, keys = _child_setup(spec)
     eps = [ep for name, ep in spec.endpoints.items() if name != spec.name]
     sub = Subscriber(ctx, eps, [""], keys, hwm=200000)
-    tap = McapWriterTap(Path(spec.run_dir) / "flight.mcap", viz_rate_hz=spec.config.run.viz_rate_hz)
-    t0 = _wait_for_start(pub, control, spec.name)
+    name = "flight.mcap" if spec.segment == 0 else f"flight.{spec.segment}.mcap"  # a restarted recorder: a new segment
+    tap = McapWriterTap(Path(spec.run_dir) / name, viz_rate_hz=spec.config.run.viz_rate_hz)
+    t0 = spec.t0 if spec.t0 > 0 else _wait_for_start(pub, control, spec.name)
     clock = _Clock(t0)
     try:
         while True:

@@ -9,7 +9,7 @@ import os
 import signal
 import time
 import traceback
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -165,6 +165,7 @@ class Supervisor:
         import zmq
 
         from vitlctl.messages import Event
+        from vitlctl.console import noteworthy
         from vitlctl.nodes.safety import FLIGHT_ENDS
         from vitlctl.transport import Publisher, Subscriber
 
@@ -192,6 +193,13 @@ class Supervisor:
             live = Live(self._table(clock), console=self.console, refresh_per_second=4, transient=False)
             live.start()
         killed = False
+        fault = self.cfg.faults
+        from vitlctl.config.faults import PROCESS_KINDS
+
+        fault_due = fault.at_s if fault.kind in PROCESS_KINDS else float("inf")
+        stalled: tuple[Supervised, float] | None = None  # (plant, when to SIGCONT it)
+        no_restart: set[str] = set()  # killed by the fault: stays dead
+        lost: set[str] = set()  # dead and not restarted; the flight goes on without it
         prev_sigint = signal.getsignal(signal.SIGINT)
         interrupted = [False]
 
@@ -207,6 +215,8 @@ class Supervisor:
                         self.status[msg.role] = msg.values
                     elif topic == "events" and msg.kind in FLIGHT_ENDS:
                         reason = msg.kind
+                    elif topic == "events" and self.console is not None and noteworthy(msg.kind):
+                        self.console.print(f"t = {msg.t:7.2f} s  {msg.kind}: {msg.detail}", highlight=False)
                 if control is not None and control.abort_requested:
                     reason = "aborted"
                 if (reason in (*FLIGHT_ENDS, "aborted") or interrupted[0]
@@ -221,17 +231,34 @@ class Supervisor:
                     victim = self.children[self.instances[kill_instance_at[0]]]
                     os.kill(victim.proc.pid, signal.SIGKILL)
                     killed = True
+                if now >= fault_due:
+                    fault_due = float("inf")
+                    stalled = self._inject(fault, now, ctl, no_restart)
+                if stalled is not None and now >= stalled[1]:
+                    os.kill(stalled[0].proc.pid, signal.SIGCONT)
+                    self._event(ctl, now, "fault_cleared", f"{stalled[0].name} continued (SIGCONT)")
+                    stalled = None
                 for name, s in self.children.items():
-                    if s.proc.is_alive():
+                    if s.proc.is_alive() or name in lost:
                         continue
-                    restartable = name in self.instances
-                    if restartable and s.restarts < self.rt.max_restarts:
+                    runs = next(p.role.runs for p in self.procs if p.name == name)
+                    code = s.proc.exitcode
+                    if runs in ("instance", "recorder") and name not in no_restart and s.restarts < self.rt.max_restarts:
                         s.restarts += 1
-                        detail = f"{name} exited with code {s.proc.exitcode}; restart {s.restarts}"
-                        self.events.append((now, "restart", detail))
-                        ctl.send("events", Event(now, "restart", detail))
+                        if runs == "recorder":  # the log goes on in a new segment; the flight never waits for it
+                            s.spec = replace(s.spec, segment=s.spec.segment + 1)
+                        s.spec.t0 = t0
+                        self._event(ctl, now, "restart", f"{name} exited with code {code}; restart {s.restarts}"
+                                    + (f", logging to flight.{s.spec.segment}.mcap" if runs == "recorder" else ""))
                         self._start(s)
-                    elif not restartable:
+                    elif runs in ("instance", "ground", "recorder"):
+                        # the flight computer owns the vehicle: a dead renderer or instance is vision lost (its
+                        # failsafe lands), a dead recorder is a log cut short; neither stops the flight
+                        lost.add(name)
+                        what = {"instance": "vision from it is lost", "ground": "no more frames: vision is lost",
+                                "recorder": "the log stops here"}[runs]
+                        self._event(ctl, now, "process_lost", f"{name} exited with code {code}; {what}")
+                    else:
                         reason = f"{name}_died"
                         break
                 if reason.endswith("_died"):
@@ -240,6 +267,8 @@ class Supervisor:
                     live.update(self._table(clock))
                 time.sleep(0.05)
         finally:
+            if stalled is not None:  # never leave a stopped process behind
+                os.kill(stalled[0].proc.pid, signal.SIGCONT)
             signal.signal(signal.SIGINT, prev_sigint)
             if live is not None:
                 live.update(self._table(clock))
@@ -254,6 +283,37 @@ class Supervisor:
             ctx.destroy(linger=0)
         return SupervisorResult(reason, {n: s.restarts for n, s in self.children.items() if s.restarts}, self.events,
                                 self.status, {p.name: p.role.runs for p in self.procs})
+
+    def _event(self, ctl, now: float, kind: str, detail: str) -> None:
+        """A supervisor's event: in the result, on the console's log and in the flight's log."""
+        from vitlctl.messages import Event
+
+        self.events.append((now, kind, detail))
+        ctl.send("events", Event(now, kind, detail))
+        if self.console is not None:
+            self.console.print(f"t = {now:7.2f} s  {kind}: {detail}", highlight=False)
+
+    def _inject(self, fault, now: float, ctl, no_restart: set[str]):
+        """A process's fault (``faults``): SIGKILL the ground, an instance (every one: -1) or the recorder, or
+        SIGSTOP the plant (returned with when to SIGCONT it)."""
+        by_runs = {p.name: p for p in self.procs}
+        if fault.kind == "plant_stall":
+            plant = next(self.children[n] for n, p in by_runs.items()
+                         if p.role.runs == "nodes" and p.role.ticked_by == "clock")
+            os.kill(plant.proc.pid, signal.SIGSTOP)
+            self._event(ctl, now, "fault_injected", f"plant_stall: {plant.name} stopped (SIGSTOP) for "
+                                                    f"{fault.duration_s:g} s")
+            return plant, now + fault.duration_s
+        if fault.kind == "instance_kill":
+            names = self.instances if fault.instance < 0 else [self.instances[fault.instance]]
+            no_restart.update(names)
+        else:
+            names = [n for n, p in by_runs.items() if p.role.runs == {"ground_kill": "ground",
+                                                                      "recorder_kill": "recorder"}[fault.kind]]
+        for n in names:
+            os.kill(self.children[n].proc.pid, signal.SIGKILL)
+        self._event(ctl, now, "fault_injected", f"{fault.kind}: {', '.join(names)} killed (SIGKILL)")
+        return None
 
     def _start_all(self, ctl, status) -> float:
         """Wait for every process's hello, then give them all the same t0."""

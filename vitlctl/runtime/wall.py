@@ -52,6 +52,7 @@ class ProcessSpec:
     procs: tuple = ()
     scripted: bool = False  # benchmarks: the ground's camera flies the mission's path instead of following Vicon
     rt_granted: int = 0  # the SCHED_FIFO priority the OS granted the process (set in the child)
+    segment: int = 0  # the recorder: which log segment it writes (a restarted one writes flight.<k>.mcap)
 
     @property
     def name(self) -> str:
@@ -107,9 +108,11 @@ class WallBus:
         self.deliver_local(topic, msg)
         self.pub.send(topic, msg)
 
-    def deliver_local(self, topic: str, msg: Any) -> None:
+    def deliver_local(self, topic: str, msg: Any, t: float | None = None) -> None:
+        """To this process's nodes, as arriving at ``t`` (default: the bus's time, the tick's)."""
+        t = self.now if t is None else t
         for n in self.subs.get(topic, ()):
-            n.on_message(topic, msg, self.now)
+            n.on_message(topic, msg, t)
 
     def flush_due(self) -> None:
         import heapq
@@ -180,3 +183,25 @@ def _status(pub, clock: _Clock, role: str, values: dict) -> None:
     from vitlctl.messages import Status
 
     pub.send(f"status.{role}", Status(clock.now(), role, {**values, "cpu_s": time.process_time()}))
+
+
+def free_base_port(span: int = 21) -> int:
+    """A base port whose slots (base .. base + span - 1) are all free on 127.0.0.1 now."""
+    import random
+    import socket
+
+    for _ in range(100):
+        base = random.randrange(20000, 30000, 32)
+        socks = []
+        try:
+            for port in range(base, base + span):
+                s = socket.socket()
+                socks.append(s)
+                s.bind(("127.0.0.1", port))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError("no free range of ports on 127.0.0.1")

@@ -1,0 +1,9 @@
+# The estimator sees nothing for 3 s mid-leg: the failsafe lands.
+# (vitlctl/config/faults.py documents every key; override any: faults.at_s=12)
+defaults:
+  - /schema/faults/default@_here_
+  - _self_
+
+kind: vision_blackout
+at_s: 30.0
+duration_s: 3.0

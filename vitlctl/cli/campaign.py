@@ -1,0 +1,85 @@
+"""``vitlctl campaign faults``: every fault scenario, over seeds; one row each, a table and JSON."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import typer
+from rich.table import Table
+
+from vitlctl.cli.common import split_args, validated
+from vitlctl.console import console, fail
+
+
+def campaign_faults(
+    ctx: typer.Context,
+    json_path: Path = typer.Option(None, "--json", help="Write every row and the per-scenario summary to this JSON file."),
+    seeds: int = typer.Option(3, help="Seeds per scenario in simulated time (0, 1, ...)."),
+    scenarios: str = typer.Option("all", help="Comma-separated scenario names, or all."),
+    workers: int = typer.Option(2, help="Simulated flights run side by side (one core each)."),
+    out: Path = typer.Option(None, help="Folder for the flights' run folders (default runs/campaign/<time>)."),
+    realtime: bool = typer.Option(False, "--realtime", help="Also fly the process-level scenarios (kills, the stall) "
+                                                            "in real time, once each, on a shorter outback."),
+):
+    """Fly every fault scenario (conf/faults/) and judge what the failsafes did.
+
+    Simulated time, over seeds, on the outback mission with the oracle's fixes
+    (extra Hydra overrides apply to every flight).  A row fails when the flight
+    does not end in the scenario's controlled landing or documented stop, detects
+    a vision fault later than failsafe.vision_timeout_s + 0.2 s, leaves the log
+    short of the stop, or leaves anything running; the exit status is 1 then.
+    """
+    from vitlctl.campaign import EXPECTED, REALTIME, fmt, run_campaign, summarise
+    from vitlctl.config.faults import REALTIME_ONLY
+
+    overrides, _ = split_args(list(ctx.args))
+    base = ["+mission=outback", "perception=oracle", *overrides]
+    names = list(EXPECTED) if scenarios == "all" else [s.strip() for s in scenarios.split(",") if s.strip()]
+    unknown = [n for n in names if n not in EXPECTED]
+    if unknown:
+        fail(f"--scenarios: unknown {', '.join(unknown)}; one of {', '.join(EXPECTED)}")
+    if seeds < 1:
+        fail("--seeds: at least 1")
+    validated(base)
+    out_dir = out or Path("runs") / "campaign" / time.strftime("%Y-%m-%d_%H-%M-%S")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    rt_names = [n for n in REALTIME if n in names] if realtime else []
+    total = len([n for n in names if n not in REALTIME_ONLY]) * seeds + len(rt_names)
+    done = [0]
+    t0 = time.perf_counter()
+    with console.status(f"flying {total} fault scenarios...") as status:
+        def progress(row):
+            done[0] += 1
+            status.update(f"flying fault scenarios: {done[0]}/{total} done ({row['scenario']} seed {row['seed']}: "
+                          f"{'ok' if row['ok'] else 'FAILED'})")
+            if not console.is_terminal:
+                console.print(f"{done[0]}/{total} {row['scenario']} seed {row['seed']}: {row['stop_reason']}")
+
+        rows = run_campaign(names, list(range(seeds)), base, out_dir, workers=workers, realtime=rt_names,
+                            progress=progress)
+    wall = time.perf_counter() - t0
+    table = Table(title=f"campaign faults ({len(rows)} flights, {wall:.0f} s)")
+    right = ("seed", "detect s", "est err m", "trk err m")
+    for col in ("scenario", "runtime", "seed", "failsafe", "detect s", "stop reason", "est err m", "trk err m",
+                "log gap s", "landed at (x, y) m", "circle", "log", "left", "ok"):
+        table.add_column(col, justify="right" if col in right else "left", overflow="fold")
+    for r in rows:
+        table.add_row(r["scenario"], r["runtime"], str(r["seed"]), r["failsafe"], fmt(r["detect_s"]),
+                      r["stop_reason"].removeprefix("landed_"), fmt(r["est_err_max_m"], 3), fmt(r["track_err_max_m"], 3),
+                      fmt(r["log_gap_s"], 3),
+                      f"{r['landed_xy_m'][0]:.2f}, {r['landed_xy_m'][1]:.2f}" if r["landed"] else "in the air",
+                      "yes" if r["in_deck_circle"] else "no", "ok" if r["log_complete"] else "SHORT",
+                      str(r["left_running"]), "ok" if r["ok"] else "FAIL")
+    console.print(table)
+    failed = [r for r in rows if not r["ok"]]
+    for r in failed:
+        console.print(f"FAIL {r['scenario']} ({r['runtime']}, seed {r['seed']}): {r['why']}")
+    console.print(f"{len(rows) - len(failed)}/{len(rows)} flights ended as their scenario must; run folders under {out_dir}")
+    if json_path:
+        json_path.write_text(json.dumps({"rows": rows, "summary": summarise(rows), "overrides": overrides,
+                                         "seeds": seeds, "wall_s": wall}, indent=2))
+        console.print(f"wrote {json_path}")
+    if failed:
+        raise typer.Exit(1)
