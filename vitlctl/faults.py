@@ -13,9 +13,10 @@ fault               emulated in simulated time as
 ==================  =====================================================================
 ground_kill         no fix from a frame captured at or after ``at_s``
 instance_kill       no fix from that instance (every instance: -1) from ``at_s`` on
-plant_stall         the plant's truth, IMU and mocap are not delivered for ``duration_s``
-                    (its physics runs on with the last command, as a stalled process
-                    catches up when it resumes)
+plant_stall         the plant's truth, IMU and mocap are not delivered for ``duration_s``; the
+                    vehicle's physics runs on under the commands it gets, as the real-time
+                    plant's does when it resumes from SIGSTOP (it catches up on the commands
+                    in their order and drops what it would have sent stamped in the past)
 ==================  =====================================================================
 
 A link blackout delays what was sent during it until it ends (plus the

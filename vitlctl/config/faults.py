@@ -29,7 +29,8 @@ KINDS: dict[str, str] = {
     "nan_first_fix": "the first fix's covariance is NaN",
     "imu_gap": "no IMU sample in [at_s, at_s + duration_s)",
     "imu_nan": "`count` IMU samples from at_s are NaN",
-    "plant_stall": "the plant stops for duration_s from at_s (real time: SIGSTOP, SIGCONT): no truth, IMU or mocap",
+    "plant_stall": "the plant stops for duration_s from at_s (real time: SIGSTOP, SIGCONT): no truth, IMU or mocap "
+                   "meanwhile; the vehicle flies on under the commands it gets",
     "clock_jump": "the ground's clock jumps by jump_s at at_s: every later fix is stamped that much off",
 }
 PROCESS_KINDS = ("ground_kill", "instance_kill", "recorder_kill", "plant_stall")  # real time signals a process

@@ -52,6 +52,14 @@ def _writer_endpoints(spec: ProcessSpec, topic: str) -> list[str]:
     return [spec.endpoints[n] for n in sorted(names)]
 
 
+class _NoSend:
+    """A publisher that sends nothing (a stalled process catching up: its outputs would be stamped in the past)."""
+
+    @staticmethod
+    def send(topic, msg) -> None:
+        pass
+
+
 IMU_GAP_TICKS = 4  # a node process ticked by the IMU ticks on the wall clock after this many periods without a sample
 RUNNERS = {"nodes": "run_nodes", "ground": "run_ground", "instance": "run_instance", "recorder": "run_recorder"}
 
@@ -107,7 +115,9 @@ def run_nodes(spec: ProcessSpec) -> None:
     clock = _Clock(_wait_for_start(pub, control, name))
     bus = WallBus(nodes, pub, clock)
     fix_delays: list[float] = []
-    k = ticks = late = gap_ticks = 0
+    k = ticks = late = gap_ticks = caught_up_ticks = 0
+    catching_up = False
+    queued: list = []  # (stamp, topic, msg, arrival) while catching up
     last_tick = None
     finished = False
     next_status = 0.0
@@ -128,11 +138,19 @@ def run_nodes(spec: ProcessSpec) -> None:
     while True:
         if not by_imu:
             clock.sleep_until(k * rt.dt_s)
+            if not catching_up and clock.now() - k * rt.dt_s > IMU_GAP_TICKS * rt.dt_s:
+                # resuming from a stall (SIGSTOP, faults=plant_stall): the ticks it missed are run now, each on the
+                # inputs that had come by its time (the physics flew on under the commands), and what they would
+                # send, stamped in the past, is dropped, as a stalled sensor driver resumes at the present
+                catching_up = True
         for sub in others:
             for topic, msg in sub.drain():
                 arrival = clock.now()
                 if topic == "fix":
                     fix_delays.append(arrival - msg.t)  # capture -> arrival at the filter
+                if catching_up:  # what came while the process was stopped, applied in its time order
+                    queued.append((float(getattr(msg, "t", 0.0)), topic, msg, arrival))
+                    continue
                 bus.deliver_local(topic, msg, arrival)  # as it arrived: a fix stamped later was never captured
         if by_imu:
             m = tick_sub.recv(timeout_ms=20)
@@ -155,16 +173,35 @@ def run_nodes(spec: ProcessSpec) -> None:
                 tick(last_tick, k_now)
                 gap_ticks += 1
         else:
-            if clock.now() - k * rt.dt_s > rt.dt_s:
+            behind = clock.now() - k * rt.dt_s
+            if behind > rt.dt_s and not catching_up:
                 late += 1
-            tick(k * rt.dt_s, k)
+            t_k = k * rt.dt_s
+            if catching_up:
+                queued.sort(key=lambda q: q[0])
+                while queued and queued[0][0] <= t_k:
+                    _t, topic, msg, arrival = queued.pop(0)
+                    bus.deliver_local(topic, msg, arrival)
+                if behind <= 2 * rt.dt_s:  # caught up: what is left is delivered as it came
+                    catching_up = False
+                    for _t, topic, msg, arrival in queued:
+                        bus.deliver_local(topic, msg, arrival)
+                    queued.clear()
+                else:
+                    caught_up_ticks += 1
+                    saved, bus.pub = bus.pub, _NoSend
+                    tick(t_k, k)
+                    bus.pub = saved
+                    k += 1
+                    continue
+            tick(t_k, k)
             bus.flush_due()
             k += 1
         now = clock.now()
         if now >= next_status:
             next_status = now + 1.0 / rt.status_rate_hz
             vals: dict = ({"imu_samples": ticks - gap_ticks, "deadline_misses_200hz": late, "imu_gap_ticks": gap_ticks}
-                          if by_imu else {"ticks": ticks, "late_ticks": late})
+                          if by_imu else {"ticks": ticks, "late_ticks": late, "caught_up_ticks": caught_up_ticks})
             if fix_delays:
                 d = np.asarray(fix_delays)
                 vals.update({"fixes": int(d.size), "delay_mean_s": float(d.mean()),
