@@ -70,7 +70,8 @@ class FaultPlan:
             return PLANT_TOPICS
         return ()
 
-    def _hit(self, t: float) -> None:
+    def hit(self, t: float) -> None:
+        """Count a message the fault dropped, delayed or altered at ``t``."""
         self.affected += 1
         if self.first_affected_s != self.first_affected_s:
             self.first_affected_s = t
@@ -87,27 +88,27 @@ class FaultPlan:
         first = self._fixes_seen == 0
         self._fixes_seen += 1
         if k == "vision_blackout" and self.at_s <= t < self.end_s:
-            self._hit(t_now)
+            self.hit(t_now)
             return []
         if k == "ground_kill" and t >= self.at_s:
-            self._hit(t_now)
+            self.hit(t_now)
             return []
         if k == "instance_kill" and t >= self.at_s and c.instance in (-1, fix.instance):
-            self._hit(t_now)
+            self.hit(t_now)
             return []
         if k == "link_blackout" and self.at_s <= t < self.end_s:
-            self._hit(t_now)
+            self.hit(t_now)
             return [(fix, max(delay_s, self.end_s + self.inference_s - t_now))]
         if k == "clock_jump" and t >= self.at_s:
-            self._hit(t_now)
+            self.hit(t_now)
             return [(dataclasses.replace(fix, t=t + float(c.jump_s)), delay_s)]
         if k == "outlier_burst" and t >= self.at_s and self._burst < c.count:
             self._burst += 1
-            self._hit(t_now)
+            self.hit(t_now)
             return [(dataclasses.replace(fix, p=np.asarray(fix.p, float) + np.asarray(c.offset_m, float)), delay_s)]
         if k == "out_of_order_burst" and t >= self.at_s and self._burst < c.count:
             self._burst += 1
-            self._hit(t_now)
+            self.hit(t_now)
             self._held.append((fix, t_now))
             if self._burst < c.count:
                 return []
@@ -115,10 +116,10 @@ class FaultPlan:
             n = len(held)  # all arrive when the last would have, newest first, a millisecond apart
             return [(f, delay_s + 1e-3 * (n - 1 - i)) for i, (f, _t) in enumerate(held)]
         if first and t >= self.at_s and k == "bad_first_fix":
-            self._hit(t_now)
+            self.hit(t_now)
             return [(dataclasses.replace(fix, p=np.asarray(fix.p, float) + np.asarray(c.offset_m, float)), delay_s)]
         if first and t >= self.at_s and k == "nan_first_fix":
-            self._hit(t_now)
+            self.hit(t_now)
             return [(dataclasses.replace(fix, cov=np.full((6, 6), np.nan)), delay_s)]
         return [(fix, delay_s)]
 
@@ -130,11 +131,11 @@ class FaultPlan:
             return sample
         t = float(sample.t)
         if self.kind == "imu_gap" and self.at_s <= t < self.end_s:
-            self._hit(t)
+            self.hit(t)
             return None
         if self.kind == "imu_nan" and t >= self.at_s and self._nan_left > 0:
             self._nan_left -= 1
-            self._hit(t)
+            self.hit(t)
             nan = np.full(3, np.nan)
             return ImuSample(t, nan, nan.copy())
         return sample
@@ -164,7 +165,7 @@ class _FaultBus:
     def publish(self, topic: str, msg: Any, delay_s: float = 0.0) -> None:
         plan = self.plan
         if plan.stalled(self.t) and topic in PLANT_TOPICS:
-            plan._hit(self.t)
+            plan.hit(self.t)
             return
         if topic == "fix" and "fix" in plan.topics:
             for f, d in plan.fixes(msg, self.t, delay_s):

@@ -75,6 +75,7 @@ class FailsafeNode(Node):
         wants_mocap = ship is not None and (cfg.geofence or cfg.backup == "mocap")
         self.subscribes = ("dkf", "estimate", "desired", "imu") + (("mocap",) if wants_mocap else ())
         self.optional = ("dkf", "mocap")  # only a vision-fusing estimator publishes dkf; mocap where it is routed
+        self._max_rate_rps = math.radians(cfg.imu_max_rate_dps)
         self.lo = np.asarray(cfg.geofence_min_m, float)
         self.hi = np.asarray(cfg.geofence_max_m, float)
         self.last_fix_capture = math.nan  # capture time of the freshest accepted fix
@@ -128,7 +129,7 @@ class FailsafeNode(Node):
 
     def _on_imu(self, imu: ImuSample, t: float) -> None:
         cfg = self.cfg
-        if not imu_sample_ok(imu.gyro, imu.accel, cfg.imu_max_accel_mps2, math.radians(cfg.imu_max_rate_dps)):
+        if not imu_sample_ok(imu.gyro, imu.accel, cfg.imu_max_accel_mps2, self._max_rate_rps):
             self.imu_bad += 1
             self._bad_times.append(t)
             return
