@@ -175,7 +175,7 @@ def test_too_few_instances_and_the_vision_backup_land_at_the_landing_spot():
 
 @pytest.mark.parametrize("overrides, says", [
     (["mission.start_xy_m=[1e9,0]"], "failsafe.geofence_max_m: the mission leaves the flight volume"),
-    (["mission.leg_length_m=40"], "failsafe.geofence_max_m: the mission leaves the flight volume"),
+    (["mission.leg_length_m=40"], "failsafe.geofence_min_m: the mission leaves the flight volume"),  # 40 m aft
     (["runtime.max_duration_s=60"], "runtime.max_duration_s: the mission takes 102.0 s"),
     (["failsafe.min_instances=3"], "failsafe.min_instances: 3 is more than the scheduling.instances (2)"),
     (["failsafe.min_instances=2", "failsafe.instance_timeout_s=0.5"], "failsafe.instance_timeout_s: 0.5 s is under"),

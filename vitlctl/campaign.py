@@ -52,7 +52,8 @@ EXPECTED: dict[str, tuple[tuple[str, ...], tuple[str, ...], str | None]] = {
 }
 AT_START = ("bad_first_fix", "nan_first_fix")  # faults of the first fix: at 0
 # the process-level scenarios, flown in real time too (seed 0, one at a time), on a shorter outback
-REALTIME = ("ground_kill", "instance_kill", "instances_kill_all", "recorder_kill", "plant_stall", "link_blackout")
+REALTIME = ("ground_kill", "instance_kill", "instances_kill_all", "recorder_kill", "plant_stall", "link_blackout",
+            "vision_blackout", "outlier_burst", "clock_jump")  # the last three: a fix fault as an instance applies it
 REALTIME_OVERRIDES = ("mission.leg_length_m=3", "mission.hover_s=1", "runtime.show_status=false")
 
 

@@ -94,7 +94,8 @@ def check_mission(cfg: VitlConfig, trajectory: Trajectory) -> None:
     if out.size:
         k = int(out[0])
         x = pos[k]
-        raise ConfigError(f"failsafe.geofence_max_m: the mission leaves the flight volume (less "
+        side = "max" if np.any(x > hi) else "min"  # the corner it crosses names the key
+        raise ConfigError(f"failsafe.geofence_{side}_m: the mission leaves the flight volume (less "
                           f"failsafe.geofence_margin_m = {fs.geofence_margin_m:g} m) at {t[k]:.1f} s, at "
                           f"({x[0]:.2f}, {x[1]:.2f}, {x[2]:.2f}) m in the ship frame; the volume is "
                           f"{list(fs.geofence_min_m)} .. {list(fs.geofence_max_m)} (widen failsafe.geofence_min_m / _max_m to fly it)")

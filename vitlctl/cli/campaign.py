@@ -20,8 +20,9 @@ def campaign_faults(
     scenarios: str = typer.Option("all", help="Comma-separated scenario names, or all."),
     workers: int = typer.Option(2, help="Simulated flights run side by side (one core each)."),
     out: Path = typer.Option(None, help="Folder for the flights' run folders (default runs/campaign/<time>)."),
-    realtime: bool = typer.Option(False, "--realtime", help="Also fly the process-level scenarios (kills, the stall) "
-                                                            "in real time, once each, on a shorter outback."),
+    realtime: bool = typer.Option(False, "--realtime", help="Also fly the process-level scenarios (kills, the stall, "
+                                                            "the link) and three fix faults in real time, once each, "
+                                                            "on a shorter outback."),
 ):
     """Fly every fault scenario (conf/faults/) and judge what the failsafes did.
 
