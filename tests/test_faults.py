@@ -265,3 +265,17 @@ def test_the_gui_live_panel_says_what_the_failsafe_did():
     assert failsafe_state(events) == "vision_timeout at 31.8 s: stopping and landing where it is, on dead reckoning"
     backup = [*events, (31.82, "backup_source", "the filter fuses motion capture from now on")]
     assert failsafe_state(backup).endswith("(on motion capture)")
+
+
+def test_the_campaign_command_prints_its_table_writes_json_and_refuses_bad_input(tmp_path, cli):
+    import json
+
+    out = cli("campaign", "faults", "--seeds", "1", "--scenarios", "none,imu_nan", "--json", str(tmp_path / "c.json"),
+              "--out", str(tmp_path / "runs"), "mission.leg_length_m=2", "mission.hover_s=0.5")
+    assert out.returncode == 0, out.stderr
+    assert "2/2 flights ended as their scenario must" in out.stdout
+    got = json.loads((tmp_path / "c.json").read_text())
+    assert [r["scenario"] for r in got["rows"]] == ["none", "imu_nan"] and all(r["ok"] for r in got["rows"])
+    assert got["summary"]["imu_nan/sim"]["stop_reasons"] == ["mission_complete"]
+    bad = cli("campaign", "faults", "--scenarios", "meteor")
+    assert bad.returncode == 2 and "--scenarios: unknown meteor" in bad.stderr and len(bad.stderr.strip().splitlines()) == 1

@@ -7,6 +7,7 @@ import time
 from pathlib import Path
 
 import typer
+from rich.console import Console
 from rich.table import Table
 
 from vitlctl.cli.common import split_args, validated
@@ -62,22 +63,29 @@ def campaign_faults(
                             progress=progress)
     wall = time.perf_counter() - t0
     table = Table(title=f"campaign faults ({len(rows)} flights, {wall:.0f} s)")
-    right = ("seed", "detect s", "est err m", "trk err m")
-    for col in ("scenario", "runtime", "seed", "failsafe", "detect s", "stop reason", "est err m", "trk err m",
-                "log gap s", "landed at (x, y) m", "circle", "log", "left", "ok"):
+    right = ("seed", "detect s", "est err m", "trk err m", "log gap s")
+    for col in ("scenario", "rt", "seed", "failsafe", "detect s", "stop", "est err m", "trk err m", "log gap s",
+                "landed x, y m", "ok"):
         table.add_column(col, justify="right" if col in right else "left", overflow="fold")
     for r in rows:
-        table.add_row(r["scenario"], r["runtime"], str(r["seed"]), r["failsafe"], fmt(r["detect_s"]),
-                      r["stop_reason"].removeprefix("landed_"), fmt(r["est_err_max_m"], 3), fmt(r["track_err_max_m"], 3),
-                      fmt(r["log_gap_s"], 3),
-                      f"{r['landed_xy_m'][0]:.2f}, {r['landed_xy_m'][1]:.2f}" if r["landed"] else "in the air",
-                      "yes" if r["in_deck_circle"] else "no", "ok" if r["log_complete"] else "SHORT",
-                      str(r["left_running"]), "ok" if r["ok"] else "FAIL")
-    console.print(table)
+        where = f"{r['landed_xy_m'][0]:.2f}, {r['landed_xy_m'][1]:.2f}" if r["landed"] else "in the air"
+        if r["landed"] and r["in_deck_circle"]:
+            where += " ◎"
+        verdict = "ok" if r["ok"] else "FAIL"
+        if not r["log_complete"] or r["left_running"]:
+            verdict += f" (log {'complete' if r['log_complete'] else 'SHORT'}, {r['left_running']} left)"
+        table.add_row(r["scenario"], "real" if r["runtime"] == "realtime" else r["runtime"], str(r["seed"]),
+                      r["failsafe"], fmt(r["detect_s"]), r["stop_reason"].replace("landed_failsafe_", "landed: "),
+                      fmt(r["est_err_max_m"], 3), fmt(r["track_err_max_m"], 3), fmt(r["log_gap_s"], 3), where, verdict)
+    # a log (not a terminal) gets the table's natural width; a terminal folds it to fit
+    (console if console.is_terminal else Console(width=170)).print(table)
     failed = [r for r in rows if not r["ok"]]
     for r in failed:
         console.print(f"FAIL {r['scenario']} ({r['runtime']}, seed {r['seed']}): {r['why']}")
-    console.print(f"{len(rows) - len(failed)}/{len(rows)} flights ended as their scenario must; run folders under {out_dir}")
+    console.print(f"{len(rows) - len(failed)}/{len(rows)} flights ended as their scenario must, "
+                  f"{sum(r['log_complete'] for r in rows)} with the log complete to the stop, "
+                  f"{sum(r['left_running'] for r in rows)} processes or ports left (◎: landed in the deck's circle); "
+                  f"run folders under {out_dir}")
     if json_path:
         json_path.write_text(json.dumps({"rows": rows, "summary": summarise(rows), "overrides": overrides,
                                          "seeds": seeds, "wall_s": wall}, indent=2))

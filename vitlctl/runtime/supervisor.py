@@ -1,5 +1,8 @@
 """The real-time supervisor: starts the processes the flight graph's roles name (``graph.processes``), watches
-them, restarts a dead estimator instance, ends the flight on a stop event, and stops everything cleanly.
+them, restarts a dead estimator instance or recorder (the log goes on in ``flight.<k>.mcap``), flies on without a
+dead ground or instance (vision lost: the flight computer's failsafe lands), stops the flight when a process it
+cannot fly without dies (``<name>_died``), injects the ``faults`` that are a process's (SIGKILL, SIGSTOP), ends the
+flight on a stop event, and stops everything cleanly.
 """
 
 from __future__ import annotations
