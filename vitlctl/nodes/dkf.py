@@ -15,6 +15,7 @@ from vitlctl.estimation.dkf import CHECK_REASON, DelayedKalmanFilter
 from vitlctl.frames import Pose
 from vitlctl.messages import Covariance, Event, FixOutcome, ImuSample, PoseMeasurement
 from vitlctl.nodes.base import Bus, Node
+from vitlctl.nodes.estimators import marker_to_body_in_ship
 from vitlctl.scene.camera import Camera
 from vitlctl.vehicle import Quadrotor
 from vitlctl.summaries import FilterSummary
@@ -57,7 +58,7 @@ class DkfEstimator(Node):
         self.imu_limits = ((failsafe.imu_max_accel_mps2, math.radians(failsafe.imu_max_rate_dps))
                            if failsafe is not None else (1e12, 1e12))
         self.imu_rejected = 0
-        # an IMU gap longer than this is bridged on the last good sample (zero-order hold), period by period
+        # an IMU gap longer than this is bridged on the vehicle model under the latest command (_bridge_gap)
         self.gap_fill_s = (failsafe.imu_gap_periods if failsafe is not None else 4) * period_s + 1e-9
         self._last_imu = None
         self.imu_filled = 0
@@ -141,9 +142,8 @@ class DkfEstimator(Node):
         if float(m.t) < self._next_backup_t:
             return None
         self._next_backup_t = float(m.t) + self.backup_every - 1e-9
-        r_wb = np.asarray(m.R, float)
-        p_sb = self.ship.R.T @ (np.asarray(m.p, float) - r_wb @ self.marker_offset - self.ship.p)
-        r_sb = self.ship.R.T @ r_wb
+        p_sb, r_sb = marker_to_body_in_ship(np.asarray(m.p, float), np.asarray(m.R, float), self.marker_offset,
+                                            self.ship)
         self.backup_fixes += 1
         return PoseMeasurement(float(m.t), p_sb + r_sb @ self.T_BC.p, r_sb @ self.T_BC.R, self.backup_cov.copy(),
                                "mocap", -2)

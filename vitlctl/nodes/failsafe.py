@@ -39,6 +39,7 @@ from vitlctl.core.sensors import imu_sample_ok
 from vitlctl.frames import Pose
 from vitlctl.messages import Desired, Estimate, Event, Failsafe, FixOutcome, ImuSample, MocapPose
 from vitlctl.nodes.base import Bus, Node
+from vitlctl.nodes.estimators import marker_to_body_in_ship
 from vitlctl.summaries import FailsafeSummary
 
 ACCEPTED = ("init", "applied", "reset")
@@ -120,9 +121,8 @@ class FailsafeNode(Node):
             self.est_x = np.asarray(est.x, float)
         elif topic == "mocap":
             m: MocapPose = msg
-            r_wb = np.asarray(m.R, float)
-            p_wb = np.asarray(m.p, float) - r_wb @ self.marker_offset
-            self.mocap_x = self.ship.R.T @ (p_wb - self.ship.p)
+            self.mocap_x, _r = marker_to_body_in_ship(np.asarray(m.p, float), np.asarray(m.R, float),
+                                                      self.marker_offset, self.ship)
         else:
             des: Desired = msg
             self.phase = des.phase
