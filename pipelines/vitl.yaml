@@ -59,6 +59,7 @@ topics:
   estimate_cov: Covariance
   failsafe: Failsafe
   events: Event
+  recording: Recording
 # writes: the topics a node may publish (checked against the built node); a process subscribes to the
 # topics its nodes read from the processes whose nodes write them.  runs_as: the roles that do the
 # node's work in real time (the last of them publishes its writes).
@@ -72,3 +73,4 @@ nodes:
   - {name: failsafe, role: onboard, built_from: failsafe, writes: [failsafe, events]}
   - {name: controller, role: onboard, built_from: controller, writes: [command]}
   - {name: safety, role: onboard, built_from: run, writes: [events]}
+  - {name: recorder, role: recorder, built_from: recorder, writes: [recording, events]}

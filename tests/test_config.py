@@ -29,7 +29,8 @@ def test_every_option_composes_and_builds(group, option):
     typed = validate(compose([override]))
     flight = build_flight(typed)
     names = [n.name for n in flight.nodes]
-    assert names == ["plant", "imu", "vicon", "perception", "mission", "estimator", "failsafe", "controller", "safety"]
+    assert names == ["plant", "imu", "vicon", "perception", "mission", "estimator", "failsafe", "controller", "safety",
+                     "recorder"]
     assert flight.trajectory.duration_s > 0
 
 

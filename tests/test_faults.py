@@ -1,6 +1,8 @@
 """Fault injection and the failsafes that answer it: the plan's rules, the watchdogs, the start checks, and the
 simulated-time fault campaign (every scenario flown once), judged with numbers."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -189,6 +191,58 @@ def test_missions_that_cannot_be_flown_safely_are_refused_with_one_line(override
     assert says in msg and "\n" not in msg
 
 
+def _full_disk_writer(path, queue):
+    """In a child process (the file-size limit is the process's): write, fill the disk, write on, close."""
+    from vitlctl.records.mcap_log import McapWriter
+
+    w = McapWriter(path, viz_rate_hz=0)
+    w.add_channel("a", "A", b"{}")
+    payload = b'{"t": 0.0, "pad": "' + b"x" * 200 + b'"}'
+    for k in range(2000):
+        w.write("a", k, payload)
+    limit = w.limit_size()
+    before = w.failed
+    for k in range(2000, 4000):
+        w.write("a", k, payload)
+    w.close()  # finishes what it can: no exception
+    queue.put((limit, before, w.failed, w.unrecorded, w.size_bytes()))
+
+
+def test_a_full_disk_is_reported_once_the_rest_counted_and_the_file_salvaged_up_to_the_limit(tmp_path):
+    import multiprocessing as mp
+
+    from vitlctl.records import read_topics
+
+    ctx = mp.get_context("fork")
+    q = ctx.Queue()
+    p = ctx.Process(target=_full_disk_writer, args=(str(tmp_path / "f.mcap"), q))
+    p.start()
+    limit, before, failed, unrecorded, size = q.get(timeout=60)
+    p.join(timeout=10)
+    assert p.exitcode == 0 and before is None  # the limit itself is no failure: the next write is
+    assert failed.startswith(f"{tmp_path / 'f.mcap'}: writing failed at") and "File too large" in failed
+    assert size == limit and 0 < limit  # not one byte past the limit
+    got = read_topics(tmp_path / "f.mcap", recover=True)["a"]
+    written = 2000 + (2000 - unrecorded)  # before the failure, the SDK buffered these
+    assert 0 < len(got["t"]) <= written and 2000 - len(got["t"]) < 400  # at most a 64 KiB chunk of 2000 is lost
+    assert np.all(np.diff(got["t_arrival"]) > 0)  # in order, none twice
+
+
+def test_the_log_failing_lands_where_it_is_still_on_vision_unless_configured_not_to():
+    from vitlctl.messages import Recording
+
+    for land, expect in ((True, "recording"), (False, None)):
+        node, bus = _failsafe(f"land_on_log_failure={str(land).lower()}"), _Bus()
+        _flying(node)
+        node.tick(5.0, bus)
+        node.on_message("recording", Recording(5.1, False, "/x/flight.mcap", 123, "/x/flight.mcap: writing failed"), 5.1)
+        node.tick(5.105, bus)
+        fired = [m for t, m in bus.sent if t == "failsafe"]
+        assert [f.reason for f in fired] == ([expect] if expect else [])
+        if expect:
+            assert fired[0].action == "land_here" and "still on vision" in fired[0].detail
+
+
 # ---------------------------------------------------------------- the campaign, every scenario once
 
 
@@ -239,6 +293,19 @@ def test_with_motion_capture_as_backup_it_lands_on_the_spot(campaign):
     g = campaign["geofence"]
     assert g["failsafe"] == "geofence" and g["stop_reason"] == "landed_failsafe_geofence"
     assert g["landed_xy_m"][1] < 1.5  # back inside the box (y <= 1.5 m) before touching down
+
+
+def test_a_full_disk_lands_the_flight_and_its_metrics_come_from_what_was_logged(campaign):
+    import json
+
+    r = campaign["disk_full"]
+    assert r["failsafe"] == "recording" and r["stop_reason"] == "landed_failsafe_log" and r["landed"]
+    assert 0.0 < r["detect_s"] <= 1.0  # the writer's next chunk fails; the recorder node asks it at 10 Hz
+    m = json.loads((Path(r["run_dir"]) / "metrics.json").read_text())
+    rec = m["recording"]
+    assert not rec["ok"] and "File too large" in rec["detail"] and rec["unrecorded"] > 1000
+    assert rec["limited_at_s"] == pytest.approx(fault_time([*SHORT, "faults=disk_full"], "disk_full"), abs=0.1)
+    assert m["estimation"]["position"]["mae"] < 0.1  # the whole flight evaluated (simulated time keeps it)
 
 
 def test_imu_faults_land_on_the_model_bridged_estimate_and_gated_faults_fly_on(campaign):

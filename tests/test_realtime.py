@@ -459,12 +459,14 @@ def test_both_runtimes_fly_the_same_hover_alike_with_a_plugins_node_in_a_role_of
 
 @pytest.mark.parametrize("fault, stop", [("ground_kill", "landed_failsafe_vision"),
                                          ("recorder_kill", "mission_complete"),
-                                         ("plant_stall", "landed_failsafe_imu")])
+                                         ("plant_stall", "landed_failsafe_imu"),
+                                         ("disk_full", "landed_failsafe_log")])
 def test_process_faults_land_or_fly_on_and_the_log_reaches_the_stop(tmp_path, fault, stop):
     """The supervisor injects a process's fault (``faults``): SIGKILL the ground renderer (vision lost: the flight
     computer's failsafe lands, nothing else stops), SIGKILL the recorder (the flight flies on; a new recorder logs
     the rest into flight.1.mcap), SIGSTOP the plant for 1 s (the flight computer ticks on the wall clock, its IMU
-    watchdog lands)."""
+    watchdog lands), fill the recorder's disk (a file-size limit at 9 s: the recorder says so, the failsafe lands,
+    the metrics come from what was logged)."""
     from vitlctl.pipeline import read_segments, run_flight
 
     cfg = compose(["perception=oracle", "+mission=hover", "mission.hover_s=8", "runtime=realtime",
@@ -472,10 +474,17 @@ def test_process_faults_land_or_fly_on_and_the_log_reaches_the_stop(tmp_path, fa
                    "faults.at_s=9", "run.abort_tracking_error_m=0"])
     m = run_flight(cfg, tmp_path).metrics
     assert m["stop_reason"] == stop, (m["stop_reason"], m["events"])
-    assert [e[1] for e in m["events"]].count("fault_injected") == 1
     log = read_segments(tmp_path, ["truth", "events", "estimate"])
     kinds = set(log["events"]["kind"])
     end = m["duration_s"]
+    if fault == "disk_full":  # the recorder's own fault: its events are in the log up to the limit, not after
+        rec = m["recording"]
+        assert not rec["ok"] and "File too large" in rec["detail"] and 9.0 <= rec["limited_at_s"] < 9.2
+        assert m["failsafe"]["reason"] == "recording" and 9.0 < m["failsafe"]["t_s"] <= 10.0
+        assert 8.5 <= m["logged_s"] <= 9.5 < end and rec["unrecorded"] > 1000  # the rest was counted, not written
+        assert m["estimation"]["position"]["mae"] < 0.1  # evaluated over what was logged
+        return
+    assert [e[1] for e in m["events"]].count("fault_injected") == 1
     assert log["truth"]["on_ground"][-1] and log["truth"]["t"][-1] >= end - 0.5  # logged up to the stop
     if fault == "ground_kill":
         assert m["failsafe"]["reason"] == "vision_timeout" and 9.0 + 1.6 <= m["failsafe"]["t_s"] <= 9.0 + 2.2

@@ -45,6 +45,7 @@ EXPECTED: dict[str, tuple[tuple[str, ...], tuple[str, ...], str | None]] = {
     "plant_stall": ((), ("landed_failsafe_imu",), "imu"),
     "clock_jump": ((), ("landed_failsafe_vision",), "vision_timeout"),
     "recorder_kill": ((), ("mission_complete",), None),  # real time only: the flight flies on, the log in a new segment
+    "disk_full": ((), ("landed_failsafe_log",), "recording"),  # the log ends at the fault; the failsafe lands
     # outliers the gate lets through (gate off) drag the vehicle 2 m to port, out of a box 1.5 m wide of the path:
     # motion capture sees it leave, the filter switches to it (backup) and the vehicle flies back in to land
     "geofence": (("faults=outlier_burst", "failsafe.backup=mocap", "faults.count=25", "faults.offset_m=[0,-2,0]", "estimator.gate_probability=0",
@@ -52,8 +53,9 @@ EXPECTED: dict[str, tuple[tuple[str, ...], tuple[str, ...], str | None]] = {
 }
 AT_START = ("bad_first_fix", "nan_first_fix")  # faults of the first fix: at 0
 # the process-level scenarios, flown in real time too (seed 0, one at a time), on a shorter outback
-REALTIME = ("ground_kill", "instance_kill", "instances_kill_all", "recorder_kill", "plant_stall", "link_blackout",
-            "vision_blackout", "outlier_burst", "clock_jump")  # the last three: a fix fault as an instance applies it
+REALTIME = ("ground_kill", "instance_kill", "instances_kill_all", "recorder_kill", "plant_stall", "disk_full",
+            "link_blackout", "vision_blackout", "outlier_burst", "clock_jump")  # the last three: a fix fault as an
+#                                                                                  instance applies it
 REALTIME_OVERRIDES = ("mission.leg_length_m=3", "mission.hover_s=1", "runtime.show_status=false")
 
 
@@ -135,13 +137,20 @@ def fly_scenario(name: str, seed: int, base: list[str], out_dir: str, runtime: s
             est_err = float(np.max(np.linalg.norm(e, axis=1)))
             d = des["x"][_nearest(ti, des["t"])] - truth["x"][after]
             track_err = float(np.max(np.linalg.norm(d, axis=1)))
-    log_ok = all(k in topics and float(topics[k]["t"][-1]) >= end - 0.5 for k in LOG_TOPICS)
-    if fs.get("fired"):
+    rec = m.get("recording") or {}
+    logged_to = end
+    if name == "disk_full":  # the log holds everything up to the fault, and says where and why it stopped
+        logged_to = at if not rec.get("ok", True) and rec.get("detail") else math.inf
+    log_ok = all(k in topics and float(topics[k]["t"][-1]) >= logged_to - 0.5 for k in LOG_TOPICS)
+    if fs.get("fired") and name != "disk_full":
         kinds = list(topics.get("events", {}).get("kind", []))
         log_ok = log_ok and f"failsafe_{fs['reason']}" in kinds
     gap = float(np.max(np.diff(truth["t"]))) if truth and len(truth["t"]) > 1 else None
     xy = truth["x"][-1][:2] if truth else np.full(2, np.nan)
     landed = bool(truth and truth["on_ground"][-1])
+    plant = m.get("nodes", {}).get("plant")
+    if name == "disk_full" and plant:  # the log stopped at the fault: where the vehicle ended, from the plant
+        xy, landed = np.asarray(plant["x_m"][:2]), bool(plant["on_ground"])
     left = len(mp.active_children())
     if runtime == "realtime":
         from vitlctl.config import validate

@@ -29,7 +29,7 @@ def fail(message: str, code: int = 2):
 
 
 # events worth a console line while a flight runs: the failsafes' transitions and the processes' fates
-NOTEWORTHY = ("failsafe_", "backup_source", "process_lost", "restart", "fault_injected", "fault_cleared",
+NOTEWORTHY = ("failsafe_", "backup_source", "process_lost", "restart", "fault_injected", "fault_cleared", "recording_failed",
               "filter_reset", "waiting_for_fix", "armed")
 
 

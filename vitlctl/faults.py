@@ -19,6 +19,9 @@ plant_stall         the plant's truth, IMU and mocap are not delivered for ``dur
                     in their order and drops what it would have sent stamped in the past)
 ==================  =====================================================================
 
+``disk_full`` is the same in both: the recorder node (``vitlctl.nodes.recorder``) limits
+the log's file size at ``at_s`` in whichever process writes it.
+
 A link blackout delays what was sent during it until it ends (plus the
 inference, which the frame still needs): as TCP delivers it late, stale.
 """
@@ -139,6 +142,10 @@ class FaultPlan:
             nan = np.full(3, np.nan)
             return ImuSample(t, nan, nan.copy())
         return sample
+
+    def disk_full_due(self, t: float) -> bool:
+        """The ``disk_full`` fault's time has come at ``t`` (the recorder limits its log's size once)."""
+        return self.here and self.kind == "disk_full" and t >= self.at_s
 
     def stalled(self, t: float) -> bool:
         """The plant is stalled at ``t`` (its outputs are not delivered)."""

@@ -21,6 +21,7 @@ from vitlctl.core.trajectory import Trajectory
 from vitlctl.frames import Pose
 from vitlctl.nodes.base import Node
 from vitlctl.nodes.mission import MissionNode, plan
+from vitlctl.nodes.recorder import RecorderNode
 from vitlctl.nodes.safety import SafetyNode
 from vitlctl.scene.camera import Camera
 from vitlctl.seeding import component_rng
@@ -159,6 +160,8 @@ def build_nodes(cfg: VitlConfig, graph: Graph, dt_s: float, names: list[str] | N
     ship = ship_pose(cfg)
     camera = Camera.from_config(cfg.camera)
     wanted = [n for n in graph.nodes if names is None or n.name in names]
+    if faults is None:
+        faults = make_faults(cfg, emulate_processes=True)
     hardware = None
     if any(n.built_from == "hardware" for n in wanted):
         start = np.array([cfg.mission.start_xy_m[0], cfg.mission.start_xy_m[1], vehicle.gear_height])
@@ -178,6 +181,7 @@ def build_nodes(cfg: VitlConfig, graph: Graph, dt_s: float, names: list[str] | N
                                   instances=cfg.scheduling.instances),
         "controller": lambda: build(cfg.controller, vehicle=vehicle),
         "run": lambda: SafetyNode(cfg.run.abort_tracking_error_m, period_s=SAFETY_PERIOD_S),
+        "recorder": lambda: RecorderNode(faults),
     }
     built: dict[str, Node] = {}
     for n in wanted:
@@ -198,8 +202,6 @@ def build_nodes(cfg: VitlConfig, graph: Graph, dt_s: float, names: list[str] | N
         else:
             raise ConfigError(f"pipeline {graph.name}: node {n.name!r} is built from {n.built_from!r}, which is no "
                               f"group of nodes (one of hardware, {', '.join(makers)}, nodes.<name>)")
-    if faults is None:
-        faults = make_faults(cfg, emulate_processes=True)
     return vehicle, trajectory, wrap(built, faults)
 
 

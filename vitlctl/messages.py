@@ -165,17 +165,28 @@ class Failsafe:
     """The failsafe's decision (``/failsafe``): why, and where to land (``vitlctl.nodes.failsafe``)."""
 
     t: float
-    reason: str  # vision_timeout, instances, position_sigma, geofence, imu
+    reason: str  # vision_timeout, instances, position_sigma, geofence, imu, recording
     action: str  # land_here: stop and land where it is; land_at: stop, fly to target's x, y, land there
     target: np.ndarray  # (3,) in S: where land_at lands (x, y; the hold height is the vehicle's)
     backup: str  # the pose source the filter switches to ("none": dead reckoning)
     detail: str
 
 
+@dataclass(frozen=True, slots=True)
+class Recording:
+    """The recorder's state (``/recording``): sent when writing the log fails (a full disk, a file-size limit)."""
+
+    t: float
+    ok: bool
+    path: str  # the log file
+    size_bytes: int  # its size when writing failed
+    detail: str
+
+
 MESSAGE_TYPES: dict[str, type] = {
     cls.__name__: cls
     for cls in (State, ImuSample, MocapPose, PoseMeasurement, Image, Status, Desired, Estimate, Covariance, FixOutcome,
-                Command, Event, Failsafe)
+                Command, Event, Failsafe, Recording)
 }
 
 

@@ -233,7 +233,9 @@ def add_node_summaries(metrics: dict, summaries: dict[str, dict]) -> None:
     """Each node's ``summary()`` into ``metrics`` (both runtimes): the failsafe's and the safety node's under
     their names, any other node's (a plugin's too) under ``nodes.<name>``."""
     for name, summary in summaries.items():
-        if name in ("failsafe", "safety"):
+        if name == "recorder":  # whether the log was written to the end
+            metrics["recording"] = as_json(summary)
+        elif name in ("failsafe", "safety"):
             metrics[name] = as_json(summary)
         elif name not in SUMMARIES_ELSEWHERE:
             metrics.setdefault("nodes", {})[name] = as_json(summary)
@@ -259,6 +261,9 @@ def run_flight(cfg: DictConfig, out_dir: Path, record: bool | None = None, extra
     if typed.run.record if record is None else record:
         recorder = McapRecorder(out_dir / "flight.mcap", flight.graph.topics, viz_rate_hz=typed.run.viz_rate_hz)
         taps.append(recorder)
+        for n in flight.nodes:
+            if n.name == "recorder":  # the graph's recorder node watches this flight's writer
+                n.source, n.path = recorder, str(recorder.path)
     wall0 = time.perf_counter()
     try:
         stop = stop_when(flight, control)
@@ -275,6 +280,8 @@ def run_flight(cfg: DictConfig, out_dir: Path, record: bool | None = None, extra
     if perception:
         metrics["timing"] = as_json(perception)
     add_node_summaries(metrics, summaries)
+    if recorder is not None and "recording" in metrics:
+        metrics["recording"]["unrecorded"] = int(counts.get("unrecorded", 0))
     metrics["faults"] = flight.faults.summary()
     metrics.update(
         {
@@ -345,6 +352,9 @@ def run_flight_realtime(typed: VitlConfig, out_dir: Path, kill_instance_at: tupl
     est = FilterSummary.from_dict(nodes["estimator"]) if "estimator" in nodes else None  # from its status message
     metrics, evaluated_s, _ = evaluate_topics(topics, typed.runtime.dt_s, est)
     add_node_summaries(metrics, nodes)  # wherever the graph ran them
+    rec = next((v for k, v in status.items() if runs[k] == "recorder"), {})
+    if "recorder" in rec:  # the recorder's node, in the status it sent as it closed the log
+        metrics["recording"] = {**rec["recorder"], "unrecorded": int(rec.get("unrecorded", 0))}
     timing = {"deadline_misses_200hz": sum(int(st.get("deadline_misses_200hz", 0)) for st in node_procs)}
     if "fix" in topics:
         fx = topics["fix"]
@@ -365,10 +375,13 @@ def run_flight_realtime(typed: VitlConfig, out_dir: Path, kill_instance_at: tupl
     timing["frames_skipped"] = int(ground.get("skipped", 0))
     timing["grid_slots"] = int(ground.get("slots", 0))  # the grid's frames while the ground ran
     metrics["timing"] = timing
+    logged_s = float(topics["truth"]["t"][-1])
+    flown_s = max([logged_s, *(float(st.get("t_s", 0.0)) for st in node_procs)])  # past the log, if it stopped short
     metrics.update({
-        "duration_s": float(topics["truth"]["t"][-1]),
+        "duration_s": flown_s,
+        "logged_s": logged_s,
         "wall_s": wall,
-        "real_time_factor": float(topics["truth"]["t"][-1]) / wall,
+        "real_time_factor": flown_s / wall,
         "stop_reason": info.stop_reason,
         "evaluated_s": evaluated_s,
         "restarts": info.restarts,

@@ -49,7 +49,7 @@ class FailsafeSummary(_Record):
     """Whether the flight computer's failsafe fired, why and when (``metrics.json``: ``failsafe``)."""
 
     fired: bool
-    reason: str | None = None  # vision_timeout, instances, position_sigma, geofence, imu
+    reason: str | None = None  # vision_timeout, instances, position_sigma, geofence, imu, recording
     t_s: float | None = None
     detail: str | None = None
     action: str | None = None  # land_here, land_at

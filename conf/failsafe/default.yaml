@@ -8,7 +8,9 @@
 #   geofence  the estimate (or motion capture) leaves the box: stop, fly back
 #             geofence_margin_m inside, land;
 #   imu       no valid IMU sample for imu_timeout_s, or more than
-#             imu_max_bad_per_s bad ones in a second: stop and land where it is.
+#             imu_max_bad_per_s bad ones in a second: stop and land where it is;
+#   log       the recorder cannot write the log (a full disk; land_on_log_failure):
+#             stop and land where it is, on vision.
 # 0 turns a check off.
 defaults:
   - /schema/failsafe/default@_here_

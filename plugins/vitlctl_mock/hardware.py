@@ -80,6 +80,10 @@ class PlantNode(Node):
             State(t, s[0:3], s[3:6], s[6:15].reshape(3, 3), s[15:18], s[18:22], self.fs, self.on_ground),
         )
 
+    def summary(self) -> dict:
+        """Where the vehicle is (``metrics.json``: ``nodes.plant``): the flight's end even where its log stopped."""
+        return {"t_s": float(self.t_state), "x_m": [float(v) for v in self.s[0:3]], "on_ground": bool(self.on_ground)}
+
 
 class ImuNode(Node):
     """IMU at the CoM, aligned with the body: truth + bias random walk + white noise."""

@@ -18,6 +18,8 @@ class FailsafeConfig:
     to it and the vehicle lands at the mission's landing spot; with none (at sea)
     it stops and lands where it is on dead reckoning.  Geofence: it stops, flies
     back inside the box and lands there.  IMU: it stops and lands where it is.
+    The log (the recorder cannot write it: a full disk): it stops and lands where
+    it is, still on vision.
     """
 
     _target_: str = "vitlctl.nodes.failsafe.FailsafeNode"
@@ -52,6 +54,8 @@ class FailsafeConfig:
     imu_max_rate_dps: float = fld(2000.0, "a gyro reading above this is out of range", unit="deg/s", gt=0)
     imu_max_bad_per_s: int = fld(20, "land when more than this many IMU samples in one second were not finite or "
                                      "out of range (0: never)", ge=0)
+    land_on_log_failure: bool = fld(True, "land when the recorder cannot write the log (a full disk): a flight "
+                                          "goes on only while it is recorded")
     hover_s: float = fld(1.0, "hover before a failsafe landing descends", unit="s", ge=0)
 
     def check(self) -> list[str]:

@@ -32,6 +32,8 @@ KINDS: dict[str, str] = {
     "plant_stall": "the plant stops for duration_s from at_s (real time: SIGSTOP, SIGCONT): no truth, IMU or mocap "
                    "meanwhile; the vehicle flies on under the commands it gets",
     "clock_jump": "the ground's clock jumps by jump_s at at_s: every later fix is stamped that much off",
+    "disk_full": "the log's file cannot grow past its size at at_s (a file-size limit, RLIMIT_FSIZE, on the "
+                 "process that writes it): the recorder reports it on /recording and the failsafe lands",
 }
 PROCESS_KINDS = ("ground_kill", "instance_kill", "recorder_kill", "plant_stall")  # real time signals a process
 REALTIME_ONLY = ("recorder_kill",)  # simulated time has no recorder process to kill

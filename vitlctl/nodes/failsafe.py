@@ -13,13 +13,16 @@ take-off until the landing begins) it fires once, on the first of:
 ``instances``       fewer than ``min_instances`` estimator instances delivered a fix in
                     the last ``instance_timeout_s``
 ``position_sigma``  the estimate's position sigma, largest axis, above ``max_position_sigma_m``
+``recording``       the recorder cannot write the log (``/recording``: a full disk), with
+                    ``land_on_log_failure``
 
 Firing publishes a ``Failsafe`` on ``/failsafe`` and an event on ``/events``.  The
 action: for the vision reasons with ``backup=mocap``, the filter switches to motion
 capture and the vehicle lands at the mission's landing spot (``land_at``); with no
 backup, and for ``imu``, it stops and lands where it is on dead reckoning
 (``land_here``); for ``geofence`` it stops, flies back ``geofence_margin_m`` inside the
-box and lands there (``land_at``).  The mission node flies it (``trajectory.stop_and_land``).
+box and lands there (``land_at``); for ``recording`` it stops and lands where it is, the
+estimate still vision's (``land_here``).  The mission node flies it (``trajectory.stop_and_land``).
 
 Counted whether flying or not: IMU gaps and bad samples, geofence breaches, vision
 outages (the freshest fix older than half the timeout) and recoveries from them.
@@ -37,7 +40,7 @@ import numpy as np
 from vitlctl.config.failsafe import FailsafeConfig
 from vitlctl.core.sensors import imu_sample_ok
 from vitlctl.frames import Pose
-from vitlctl.messages import Desired, Estimate, Event, Failsafe, FixOutcome, ImuSample, MocapPose
+from vitlctl.messages import Desired, Estimate, Event, Failsafe, FixOutcome, ImuSample, MocapPose, Recording
 from vitlctl.nodes.base import Bus, Node
 from vitlctl.nodes.estimators import marker_to_body_in_ship
 from vitlctl.summaries import FailsafeSummary
@@ -52,6 +55,7 @@ STOP_REASONS = {
     "position_sigma": "landed_failsafe_sigma",
     "geofence": "landed_failsafe_geofence",
     "imu": "landed_failsafe_imu",
+    "recording": "landed_failsafe_log",
 }
 
 
@@ -74,8 +78,9 @@ class FailsafeNode(Node):
         self.landing_xyz = np.zeros(3) if landing_xyz is None else np.asarray(landing_xyz, float)
         self.instances = int(instances)
         wants_mocap = ship is not None and (cfg.geofence or cfg.backup == "mocap")
-        self.subscribes = ("dkf", "estimate", "desired", "imu") + (("mocap",) if wants_mocap else ())
-        self.optional = ("dkf", "mocap")  # only a vision-fusing estimator publishes dkf; mocap where it is routed
+        self.subscribes = ("dkf", "estimate", "desired", "imu", "recording") + (("mocap",) if wants_mocap else ())
+        # only a vision-fusing estimator publishes dkf; mocap where it is routed; recording where a recorder runs
+        self.optional = ("dkf", "mocap", "recording")
         self._max_rate_rps = math.radians(cfg.imu_max_rate_dps)
         self.lo = np.asarray(cfg.geofence_min_m, float)
         self.hi = np.asarray(cfg.geofence_max_m, float)
@@ -85,6 +90,7 @@ class FailsafeNode(Node):
         self.est_x: np.ndarray | None = None
         self.mocap_x: np.ndarray | None = None
         self.phase = "idle"
+        self.log_failure: str | None = None  # the recorder's word that the log cannot be written
         self.fired: Failsafe | None = None
         # counters
         self.last_imu_t = math.nan  # time of the latest valid sample
@@ -119,6 +125,10 @@ class FailsafeNode(Node):
             cd = est.cov_diag
             self.sigma_m = float(math.sqrt(max(np.max(cd[3:6]), 0.0))) if len(cd) >= 6 else 0.0
             self.est_x = np.asarray(est.x, float)
+        elif topic == "recording":
+            rec: Recording = msg
+            if not rec.ok and self.log_failure is None:
+                self.log_failure = rec.detail
         elif topic == "mocap":
             m: MocapPose = msg
             self.mocap_x, _r = marker_to_body_in_ship(np.asarray(m.p, float), np.asarray(m.R, float),
@@ -176,7 +186,7 @@ class FailsafeNode(Node):
 
     def check(self, t: float) -> tuple[str, str] | None:
         """The reason to land now, if any: ``(reason, detail)``, the first of imu, geofence, vision_timeout,
-        instances, position_sigma."""
+        instances, position_sigma, recording."""
         cfg = self.cfg
         if cfg.imu_timeout_s > 0 and not math.isnan(self.last_imu_t) and t - self.last_imu_t > cfg.imu_timeout_s:
             return "imu", (f"no valid IMU sample for {t - self.last_imu_t:.2f} s (limit {cfg.imu_timeout_s:g} s)")
@@ -199,6 +209,8 @@ class FailsafeNode(Node):
         if cfg.max_position_sigma_m > 0 and self.sigma_m > cfg.max_position_sigma_m:
             return "position_sigma", (f"estimate position sigma {self.sigma_m:.2f} m above "
                                       f"{cfg.max_position_sigma_m:g} m")
+        if cfg.land_on_log_failure and self.log_failure is not None:
+            return "recording", f"the log cannot be written: {self.log_failure}"
         return None
 
     def decide(self, t: float, reason: str, detail: str) -> Failsafe:
@@ -217,8 +229,8 @@ class FailsafeNode(Node):
             return Failsafe(t, reason, "land_at", inside, backup,
                             f"{detail}: stopping, flying back to ({inside[0]:.2f}, {inside[1]:.2f}) m, landing there"
                             + ("; switching to motion capture" if backup != "none" else ""))
-        return Failsafe(t, reason, "land_here", np.zeros(3), "none",
-                        f"{detail}: stopping and landing where it is, on dead reckoning")
+        how = "still on vision" if reason == "recording" else "on dead reckoning"
+        return Failsafe(t, reason, "land_here", np.zeros(3), "none", f"{detail}: stopping and landing where it is, {how}")
 
     def tick(self, t: float, bus: Bus) -> None:
         self._count(t)

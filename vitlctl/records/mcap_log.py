@@ -12,7 +12,12 @@ recover=True)`` reads such a file up to the last complete record.
 from __future__ import annotations
 
 import dataclasses
+import logging
 import multiprocessing as mp
+import os
+import re
+import resource
+import signal
 import struct
 from pathlib import Path
 from typing import Any
@@ -75,6 +80,21 @@ def _fox_time(t: float) -> Timestamp:
     return Timestamp(sec=sec, nsec=int(round((t - sec) * 1e9)) % 1_000_000_000)
 
 
+class _WriteFailure(logging.Handler):
+    """Catches the SDK's report that a write failed: the Rust writer logs it (through Python's ``logging``,
+    logger ``foxglove``) and drops every later message, so this is how the recorder learns its disk is full."""
+
+    def __init__(self):
+        super().__init__(logging.WARNING)
+        self.detail: str | None = None
+
+    def emit(self, record: logging.LogRecord) -> None:
+        text = record.getMessage()
+        if self.detail is None and "McapError" in text:
+            m = re.search(r'message: "([^"]*)"', text)
+            self.detail = m.group(1) if m else text.removeprefix("error logging message: ")
+
+
 class McapWriter:
     """Writes encoded messages into an MCAP file (runs in the recorder's writer process).
 
@@ -82,10 +102,20 @@ class McapWriter:
     Foxglove ``PoseInFrame`` (``/viz/<topic>_pose``) and ``FrameTransforms``
     (``/tf``: ship -> body_truth / body_estimate) at ``viz_rate_hz``, so
     Foxglove's 3D panel shows the flight with no extension.
+
+    When writing fails (a full disk, a file-size limit) ``failed`` says why;
+    from then on messages are counted in ``unrecorded`` instead of written,
+    and the file ends at its last complete chunk (``read_topics(...,
+    recover=True)`` reads it).
     """
 
     def __init__(self, path: str | Path, viz_rate_hz: float = 50.0):
         self.path = Path(path)
+        self._failure = _WriteFailure()
+        self._sdk_log = logging.getLogger("foxglove")
+        self._sdk_log.addHandler(self._failure)
+        self._sdk_log.propagate = False  # one failure is one line of ours, not a warning per dropped message
+        self.unrecorded = 0
         self._viz_period = 1.0 / viz_rate_hz if viz_rate_hz > 0 else None
         self._viz_next: dict[str, float] = {}
         self._ctx = foxglove.Context()
@@ -107,8 +137,32 @@ class McapWriter:
         self._log[topic] = ch.base.log  # the SDK's native log(bytes, log_time): no Python wrapper per message
         self.counts[topic] = 0
 
+    @property
+    def failed(self) -> str | None:
+        """Why writing failed (``None``: it has not)."""
+        d = self._failure.detail
+        return None if d is None else f"{self.path}: writing failed at {self.size_bytes()} bytes ({d})"
+
+    def size_bytes(self) -> int:
+        try:
+            return self.path.stat().st_size
+        except OSError:
+            return 0
+
+    def limit_size(self) -> int:
+        """The ``disk_full`` fault: a file-size limit (``RLIMIT_FSIZE``) at the file's present size, so the
+        next chunk the writer flushes fails as on a full disk.  Returns the limit in bytes."""
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # the write fails with EFBIG instead of killing the process
+        size = self.size_bytes()
+        _soft, hard = resource.getrlimit(resource.RLIMIT_FSIZE)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (size, hard))
+        return size
+
     def write(self, topic: str, log_ns: int, data: bytes, obj: dict | None = None) -> None:
         """One JSON message (``obj``: the same, decoded, where the caller has it)."""
+        if self._failure.detail is not None:
+            self.unrecorded += 1
+            return
         self._log[topic](data, log_ns)
         self.counts[topic] += 1
         if self._viz_period is not None and topic in _VIZ_FRAMES:
@@ -134,6 +188,9 @@ class McapWriter:
 
     def write_image(self, log_ns: int, t: float, jpeg: bytes) -> None:
         """A rendered frame as Foxglove ``CompressedImage`` on ``/camera/compressed``."""
+        if self._failure.detail is not None:
+            self.unrecorded += 1
+            return
         if self._img_ch is None:
             self._img_ch = CompressedImageChannel("/camera/compressed", context=self._ctx)
         self._img_ch.log(CompressedImage(timestamp=_fox_time(t), frame_id="camera", data=jpeg, format="jpeg"),
@@ -144,9 +201,30 @@ class McapWriter:
         extra = [self._tf_ch] if self._tf_ch else []
         if self._img_ch is not None:
             extra.append(self._img_ch)
-        for ch in [*self._channels.values(), *self._pose_ch.values(), *extra]:
-            ch.close()
-        self._writer.close()
+        try:
+            for ch in [*self._channels.values(), *self._pose_ch.values(), *extra]:
+                ch.close()
+            self._writer.close()
+        except RuntimeError as exc:  # the SDK's error on finishing a file whose write failed
+            if self._failure.detail is None:
+                self._failure.detail = str(exc)
+        finally:
+            self._sdk_log.removeHandler(self._failure)
+        fsync(self.path)
+
+
+def fsync(path: Path) -> None:
+    """Push what the writer wrote to ``path`` to the disk (survives a power cut once this returns)."""
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
 
 
 class McapWriterTap:
@@ -202,6 +280,7 @@ _HEADER = struct.Struct("<HqI")
 _ANNOUNCE = 0xFFFF
 _JPEG = 0xFFFE  # payload: float64 capture time + JPEG bytes (a rendered frame for /camera/compressed)
 _MANY = 0xFFFD
+_LIMIT = 0xFFFC  # the disk_full fault: limit the file's size to what it is now (no payload)
 _T = struct.Struct("<d")
 _N = struct.Struct("<I")
 _FLUSH_FRAMES = 256  # header + payload frames per batch: small batches stay in cache
@@ -221,8 +300,12 @@ def _writer_main(path: str, viz_rate_hz: float, conn, flight_end) -> None:
     topics: dict[int, str] = {}
     unpack = _HEADER.unpack_from
     hsize = _HEADER.size
+    told = False
     try:
         while True:
+            if not told and writer.failed is not None:  # once: the flight lands (the failsafe's `recording`)
+                told = True
+                conn.send(("failed", writer.failed, writer.size_bytes()))
             try:
                 buf = conn.recv_bytes()
             except (EOFError, OSError):
@@ -247,12 +330,16 @@ def _writer_main(path: str, viz_rate_hz: float, conn, flight_end) -> None:
                     writer.add_channel(topic, type_name, schema.encode())
                 elif cid == _JPEG:
                     writer.write_image(log_ns, _T.unpack_from(payload)[0], payload[_T.size :])
+                elif cid == _LIMIT:
+                    writer.limit_size()
                 else:
                     writer.write(topics[cid], log_ns, payload)
     finally:
         writer.close()
         try:
-            conn.send(("counts", writer.counts))
+            if not told and writer.failed is not None:
+                conn.send(("failed", writer.failed, writer.size_bytes()))
+            conn.send(("counts", {**writer.counts, "unrecorded": writer.unrecorded}))
         except (BrokenPipeError, OSError):
             pass
 
@@ -265,7 +352,10 @@ class McapRecorder:
     and zstd compression run beside the 200 Hz loop instead of inside it.  If
     the flight process dies, the writer sees its pipe close and finishes the
     file with every batch it received; if the writer dies, the flight stops
-    with ``RecordingError`` rather than fly on unrecorded.
+    with ``RecordingError`` rather than fly on unrecorded.  If writing fails
+    (a full disk), the writer says so and ``failure`` holds ``(detail,
+    size_bytes)``: the flight's ``recorder`` node reports it on ``/recording``
+    and the failsafe lands.
     """
 
     def __init__(self, path: str | Path, topic_types: dict[str, str] | None = None, viz_rate_hz: float = 50.0,
@@ -289,7 +379,26 @@ class McapRecorder:
         self._ids: dict[str, int] = {}
         self._plain: dict[str, int] = {}  # topics whose messages go out as JSON as they are
         self.counts: dict[str, int] = {}
+        self.failure: tuple[str, int] | None = None
         self._closed = False
+
+    def poll(self) -> tuple[str, int] | None:
+        """What the writer said about a failed write (``(detail, size_bytes)``), once it has said it."""
+        if self.failure is None and not self._closed:
+            try:
+                while self._conn.poll():
+                    msg = self._conn.recv()
+                    if msg[0] == "failed":
+                        self.failure = (msg[1], int(msg[2]))
+            except (EOFError, OSError):
+                pass
+        return self.failure
+
+    def limit_size(self) -> None:
+        """The ``disk_full`` fault: the writer limits the file to its size once it has written what came before."""
+        self._pack_many()
+        self._frames.append(_HEADER.pack(_LIMIT, 0, 0))
+        self._send()
 
     def __call__(self, topic: str, msg: Any, t_arrival: float) -> None:
         # The 200 Hz path: one dict lookup and one append; _MANY_AT messages are encoded in one orjson call.
@@ -370,7 +479,13 @@ class McapRecorder:
             self._send()
         self._conn.send_bytes(b"")
         try:
-            status, counts = self._conn.recv()
+            while True:
+                msg = self._conn.recv()
+                if msg[0] == "failed":
+                    self.failure = (msg[1], int(msg[2]))
+                    continue
+                counts = msg[1]
+                break
         except EOFError:
             raise RecordingError(f"{self.path}: the MCAP writer process exited before finishing the file") from None
         self._proc.join(timeout=30)

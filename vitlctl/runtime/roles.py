@@ -206,6 +206,7 @@ def run_nodes(spec: ProcessSpec) -> None:
                 d = np.asarray(fix_delays)
                 vals.update({"fixes": int(d.size), "delay_mean_s": float(d.mean()),
                              "delay_p50_s": float(np.percentile(d, 50)), "delay_p95_s": float(np.percentile(d, 95))})
+            vals["t_s"] = now  # flight time of this status: how long it flew, even where the log stopped short
             if mission is not None:
                 vals["phase"] = mission.phase
             vals.update(_summaries(nodes))
@@ -398,20 +399,43 @@ def make_instance_estimator(cfg, instance: int):
 
 
 def run_recorder(spec: ProcessSpec) -> None:
-    """Subscribes to every process and logs every message with its arrival time."""
+    """Subscribes to every process and logs every message with its arrival time; runs the graph's recorder node
+    over its writer (``/recording``: the log cannot be written, so the failsafe lands; the ``disk_full`` fault)."""
+    from vitlctl.graph import build_nodes, make_faults, role_nodes
+    from vitlctl.nodes.recorder import WriterSource
     from vitlctl.records.mcap_log import McapWriterTap
     from vitlctl.transport import Subscriber
 
     ctx, pub, control, keys = _child_setup(spec)
+    cfg = spec.config
     eps = [ep for name, ep in spec.endpoints.items() if name != spec.name]
     sub = Subscriber(ctx, eps, [""], keys, hwm=200000)
     name = "flight.mcap" if spec.segment == 0 else f"flight.{spec.segment}.mcap"  # a restarted recorder: a new segment
-    tap = McapWriterTap(Path(spec.run_dir) / name, viz_rate_hz=spec.config.run.viz_rate_hz)
+    tap = McapWriterTap(Path(spec.run_dir) / name, viz_rate_hz=cfg.run.viz_rate_hz)
+    _v, _t, built = build_nodes(cfg, spec.graph, cfg.runtime.dt_s, role_nodes(spec.graph, spec.process.role.name),
+                                faults=make_faults(cfg, emulate_processes=False))
+    nodes = list(built.values())  # the recorder node (a graph may give the role none)
+    for n in nodes:
+        if hasattr(n, "source"):
+            n.source, n.path = WriterSource(tap.writer), str(tap.writer.path)
     t0 = spec.t0 if spec.t0 > 0 else _wait_for_start(pub, control, spec.name)
     clock = _Clock(t0)
+
+    class _Bus:  # the recorder's own messages: out to the others, and into its log
+        @staticmethod
+        def publish(topic, msg, delay_s=0.0):
+            pub.send(topic, msg)
+            tap(topic, msg, clock.now())
+
+    next_tick = {id(n): 0.0 for n in nodes}
     try:
         while True:
-            m = sub.recv(timeout_ms=100)
+            m = sub.recv(timeout_ms=20)
+            now = clock.now()
+            for n in nodes:
+                if now >= next_tick[id(n)]:
+                    next_tick[id(n)] = now + n.period_s
+                    n.tick(now, _Bus)
             if m is None:
                 continue
             topic, msg = m
@@ -423,5 +447,7 @@ def run_recorder(spec: ProcessSpec) -> None:
                 break
             tap(topic, msg, clock.now())
     finally:
-        tap.close()
-        ctx.destroy(linger=0)
+        counts = tap.close()
+        _status(pub, clock, spec.name, {**_summaries(nodes), "unrecorded": tap.writer.unrecorded,
+                                        "messages": int(sum(counts.values()))})
+        ctx.destroy(linger=200)

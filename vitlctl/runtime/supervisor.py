@@ -278,9 +278,15 @@ class Supervisor:
                 live.stop()
                 self.console.print()
             self._shutdown(ctl, clock)
-            for topic, msg in status.drain():  # each process's last status, sent as it stopped
-                if topic.startswith("status.") and msg.t >= 0:
-                    self.status[msg.role] = msg.values
+            # each process's last status, sent as it stopped (the recorder's last of all, as it closed its log)
+            until = time.monotonic() + 0.5
+            while True:
+                for topic, msg in status.drain():
+                    if topic.startswith("status.") and msg.t >= 0:
+                        self.status[msg.role] = msg.values
+                if self.recorder in self.status or time.monotonic() > until:
+                    break
+                time.sleep(0.02)
             if feed is not None:
                 feed.stop()
             ctx.destroy(linger=0)
