@@ -287,7 +287,8 @@ def test_the_gui_serves_on_a_free_port_bound_to_localhost(tmp_path):
     try:
         host, port = app.server.get_host(), app.server.get_port()
         assert host == "127.0.0.1" and 0 < port < 65536
-        html = urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=10).read()
+        assert app.url == f"http://127.0.0.1:{port}/?token={app.token}"  # the page needs it (tests/test_gui_auth.py)
+        html = urllib.request.urlopen(app.url, timeout=10).read()
         assert b"<html" in html.lower()
         with socket.socket() as s:  # bound to loopback only: the port is taken there
             assert s.connect_ex(("127.0.0.1", port)) == 0
@@ -328,6 +329,9 @@ def test_gui_command_fails_with_one_line(cli, tmp_path):
     assert "not a run folder" in r.stderr and len(r.stderr.strip().splitlines()) == 1
     r = cli("gui", "viewer.port=70000", timeout=120)
     assert r.returncode == 2 and "viewer.port: must be <= 65535" in r.stderr
+    r = cli("gui", "--host", "0.0.0.0", "--port", "0", "viewer.require_token=false", timeout=120)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
+    assert "viewer.require_token: cannot be false when the GUI binds 0.0.0.0, beyond loopback" in r.stderr
 
 
 def test_fly_gui_hook_paces_unless_the_user_set_it():

@@ -3,11 +3,16 @@
 It starts the GUI on a free port, loads it, checks that the 3D canvas draws the
 ship (pixels that change when the ship layer is switched off), starts a mission
 from the Mission tab and sees its state change, and replays a recorded run
-(the time label shows the run's duration, and moves when played).  The
-screenshots stay in ``runs/gui_test/<time>/`` as artefacts.
+(the time label shows the run's duration, and moves when played).  Without the
+operator token the page is refused (no Start to press), and a page of another
+origin cannot open the GUI's WebSocket even with the token; with it, Start,
+Abort and (real time) Land act.  The screenshots stay in ``runs/gui_test/<time>/``
+as artefacts.
 """
 
+import http.server
 import json
+import threading
 import time
 from datetime import datetime
 from pathlib import Path
@@ -103,7 +108,57 @@ def recorded_run(artefacts):
     return run, result.metrics
 
 
-def test_live_gui_draws_the_ship_and_starts_a_mission(browser, artefacts):
+class _Blank(http.server.BaseHTTPRequestHandler):
+    """Another local web app: one blank page."""
+
+    def do_GET(self):
+        body = b"<html><body>another app</body></html>"
+        self.send_response(200)
+        self.send_header("Content-Type", "text/html")
+        self.send_header("Content-Length", str(len(body)))
+        self.end_headers()
+        self.wfile.write(body)
+
+    def log_message(self, *args):
+        pass
+
+
+def _refused_without_the_token(browser, app) -> None:
+    """No token: one line instead of the GUI.  Another local page that knows the token: its socket refused."""
+    from vitlctl.gui.auth import NO_TOKEN
+
+    page = browser.new_page(viewport=VIEWPORT)
+    other_app = http.server.ThreadingHTTPServer(("127.0.0.1", 0), _Blank)
+    threading.Thread(target=other_app.serve_forever, daemon=True).start()
+    try:
+        response = page.goto(app.base_url)
+        assert response.status == 403
+        assert page.inner_text("body").strip() == f"vitlctl gui: refused: {NO_TOKEN}"
+        assert page.locator("canvas").count() == 0 and page.get_by_role("button", name="Start").count() == 0
+        # the browser says which page opens the socket (Origin), and the GUI refuses it even with the token;
+        # Chromium reports only "closed" (1006), the server counts the refusal.  A local page, as another web app
+        # on this machine would serve it: a public site's page is kept from loopback by Chromium itself.
+        other = f"http://127.0.0.1:{other_app.server_port}"
+        page.goto(other)
+        refused = app.gate.refused
+        port = app.server.get_port()
+        outcome = page.evaluate(
+            """([url, protocol]) => new Promise(done => {
+                const ws = new WebSocket(url, [protocol]);
+                ws.onopen = () => done("open");
+                ws.onclose = e => done("closed " + e.code);
+            })""",
+            [f"ws://127.0.0.1:{port}/?token={app.token}", f"viser-v{__import__('viser').__version__}"],
+        )
+        assert outcome == "closed 1006" and app.gate.refused == refused + 1
+        assert app.gate.last_refusal == f"Origin {other} is not the GUI's own (http://127.0.0.1:{port})"
+        assert app.runner.state == "idle"
+    finally:
+        other_app.shutdown()
+        page.close()
+
+
+def test_live_gui_needs_the_token_draws_the_ship_and_starts_a_mission(browser, artefacts):
     from vitlctl.config import load
     from vitlctl.gui.app import GuiApp
 
@@ -112,7 +167,8 @@ def test_live_gui_draws_the_ship_and_starts_a_mission(browser, artefacts):
     app = GuiApp(typed, base_overrides=base, port=0, mission="hover", runs_dir=artefacts / "flights").start()
     try:
         assert app.server.get_host() == "127.0.0.1"
-        page = _open(browser, app.url)
+        _refused_without_the_token(browser, app)
+        page = _open(browser, app.url)  # the printed URL, with the token: Start and Abort below act
 
         # the canvas draws: not blank, and the ship is in it (pixels that go when the ship layer is hidden;
         # the View tab is opened first so that only the 3D view and one checkbox differ between the two)
@@ -185,6 +241,7 @@ def test_live_gui_watches_a_realtime_flight_and_lands_it(browser, artefacts):
     """``vitlctl fly runtime=realtime gui=true``: the GUI is fed over the processes' ZeroMQ stream, and its
     Land button brings the real-time flight down (through the supervisor to the flight computer)."""
     import re
+    import secrets
     import socket
     import subprocess
     import sys
@@ -195,6 +252,7 @@ def test_live_gui_watches_a_realtime_flight_and_lands_it(browser, artefacts):
         s.bind(("127.0.0.1", 0))
         gui_port = s.getsockname()[1]
     run = artefacts / "realtime-flight"
+    token = secrets.token_hex(16)  # fixed here (viewer.token): the test does not read the URL the command prints
     proc = subprocess.Popen(
         [sys.executable, "-m", "vitlctl.cli", "fly", "perception=oracle", "+mission=hover", "mission.hover_s=120",
          # Chromium, the GUI and six processes on two cores: fixes reach the filter 0.6-1.2 s after capture, past
@@ -203,11 +261,11 @@ def test_live_gui_watches_a_realtime_flight_and_lands_it(browser, artefacts):
          "perception.inference_s=0.2", "estimator.tau_max_s=1.5", "failsafe.vision_timeout_s=0",
          "viewer.update_rate_hz=5", "viewer.plot_rate_hz=1",  # lighter on the two cores the browser shares
          "runtime=realtime", "runtime.show_status=false", f"runtime.base_port={free_base_port()}", "gui=true",
-         "viewer.keep_open=false", f"viewer.port={gui_port}", f"hydra.run.dir={run}"],
+         "viewer.keep_open=false", f"viewer.port={gui_port}", f"viewer.token={token}", f"hydra.run.dir={run}"],
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )
     try:
-        url = f"http://127.0.0.1:{gui_port}"
+        url = f"http://127.0.0.1:{gui_port}/?token={token}"
 
         def serving():
             import urllib.request

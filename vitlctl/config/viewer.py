@@ -2,9 +2,24 @@
 
 from __future__ import annotations
 
+import ipaddress
+import re
 from dataclasses import dataclass
 
 from vitlctl.config.fields import fld
+
+LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
+MIN_TOKEN_CHARS = 16
+_URL_SAFE = re.compile(r"[A-Za-z0-9._~-]+")
+
+
+def is_loopback(host: str) -> bool:
+    """Whether ``host`` (a name or an address) is this machine's loopback: 127.0.0.0/8, ::1 or localhost."""
+    h = host.strip().strip("[]").lower()
+    try:
+        return ipaddress.ip_address(h).is_loopback
+    except ValueError:
+        return h == "localhost"
 
 
 @dataclass
@@ -43,3 +58,27 @@ class ViewerConfig:
     max_thrust_fraction: float = fld(0.8, "share of the rotors' full thrust a plan may need at its peak", gt=0, le=1)
     runs_dir: str = fld("runs", "folder under which flights started from the GUI write runs/<date>/<time>-<mission>")
     keep_open: bool = fld(True, "after a `vitlctl fly ... gui=true` flight, keep serving until Ctrl-C")
+    token: str = fld(
+        "",
+        "operator token a browser or script must present (the ?token=... of the printed URL) to open the GUI "
+        f"and so Start, Land, Abort or Save; empty: a new random one each run, printed only (one set here: at least "
+        f"{MIN_TOKEN_CHARS} URL-safe characters, and written to each run's config.yaml)",
+    )
+    require_token: bool = fld(
+        True,
+        "ask for the token; false is allowed only with a loopback host, and then any local user can fly "
+        "(pages of other origins are refused either way)",
+    )
+
+    def check(self) -> list[str]:
+        problems = []
+        if self.token and len(self.token) < MIN_TOKEN_CHARS:
+            problems.append(f"token: needs at least {MIN_TOKEN_CHARS} characters, got {len(self.token)}")
+        elif self.token and not _URL_SAFE.fullmatch(self.token):
+            problems.append("token: only letters, digits and . _ ~ - (it is part of a URL)")
+        if not self.require_token and not is_loopback(self.host):
+            problems.append(
+                f"require_token: cannot be false when the GUI binds {self.host}, beyond loopback "
+                f"({', '.join(LOOPBACK_HOSTS)})"
+            )
+        return problems

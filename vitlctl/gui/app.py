@@ -16,8 +16,10 @@ from pathlib import Path
 
 import numpy as np
 
-from vitlctl.config import CONF_DIR
+from vitlctl.config import CONF_DIR, ConfigError
 from vitlctl.config.schema import VitlConfig
+from vitlctl.config.viewer import LOOPBACK_HOSTS, is_loopback
+from vitlctl.gui import auth
 from vitlctl.gui.camera_feed import FrameFeed, downscale
 from vitlctl.gui.mission_panel import MissionPanel
 from vitlctl.gui.missions import mission_names
@@ -61,6 +63,9 @@ class GuiApp:
     the plan limits; live, its renderer's camera and vehicle are the flight's
     (a replay takes the camera from the recorded run).  ``base_overrides`` are
     the command line's config overrides, kept for flights started from the GUI.
+    Every request must pass ``auth``'s checks: the operator ``token`` (``viewer.token``
+    or a new one; ``None`` with ``viewer.require_token=false``, loopback only), the
+    Origin and, on loopback, the Host; ``url`` carries the token.
     """
 
     def __init__(
@@ -75,14 +80,20 @@ class GuiApp:
         conf_dir: Path = CONF_DIR,
         runs_dir: Path | None = None,
     ):
-        import viser
-
         v = typed.viewer
         self.viewer = v
         self.limits = PlanLimits.from_config(v, typed.failsafe)  # the flight volume: the geofence less its margin
         self.replay = replay
-        self.server = viser.ViserServer(
-            host=host or v.host, port=v.port if port is None else port, label="vitlctl", verbose=False
+        host = host or v.host
+        if not v.require_token and not is_loopback(host):  # viewer.check() saw viewer.host, not --host
+            raise ConfigError(
+                f"viewer.require_token: cannot be false when the GUI binds {host}, beyond loopback "
+                f"({', '.join(LOOPBACK_HOSTS)})"
+            )
+        self.token = (v.token or auth.new_token()) if v.require_token else None
+        self.gate = auth.Gate(auth.Access(self.token, is_loopback(host)))
+        self.server = auth.serve(
+            self.gate, host=host, port=v.port if port is None else port, label="vitlctl", verbose=False
         )
         self.server.gui.configure_theme(control_width="large")
         for key, value in INITIAL_CAMERA.items():
@@ -166,8 +177,14 @@ class GuiApp:
     # ------------------------------------------------------------------ lifecycle
 
     @property
+    def base_url(self) -> str:
+        host = self.server.get_host()
+        return f"http://{f'[{host}]' if ':' in host else host}:{self.server.get_port()}/"
+
+    @property
     def url(self) -> str:
-        return f"http://{self.server.get_host()}:{self.server.get_port()}"
+        """The address to open: with the operator token, as printed at start."""
+        return self.base_url + (f"?{auth.TOKEN_PARAM}={self.token}" if self.token else "")
 
     def start(self) -> "GuiApp":
         self._thread = threading.Thread(target=self._loop, name="vitl-gui", daemon=True)
@@ -233,6 +250,8 @@ class GuiApp:
             note = f"{b.received} messages, {b.dropped} dropped (buffer of {b.capacity})"
         if self.errors:
             note += f"; {self.errors} drawing errors (last: {self.last_error})"
+        if self.gate.refused:
+            note += f"; {self.gate.refused} requests refused (last: {self.gate.last_refusal})"
         return note
 
     def step(self, now: float) -> float:

@@ -11,10 +11,10 @@ from omegaconf import DictConfig
 from rich.console import Console
 
 from vitlctl.config import ConfigError, load, validate
+from vitlctl.config.viewer import is_loopback
 from vitlctl.console import fail as _fail
 
 console = Console()
-LOCAL_HOSTS = ("127.0.0.1", "localhost", "::1")
 
 
 def _key(override: str) -> str:
@@ -38,13 +38,26 @@ def _mission_choice(overrides: list[str]) -> str | None:
     return None
 
 
-def _announce(app, what: str) -> None:
+def announcement(app, what: str) -> list[str]:
+    """The lines printed when the GUI starts: its URL (with the token) and what the binding exposes."""
     host = app.server.get_host()
-    console.print(f"[bold]vitlctl gui[/]: {what} at {app.url}", highlight=False, soft_wrap=True)
-    if host not in LOCAL_HOSTS:
-        console.print(
-            f"[yellow]note:[/] bound to {host}: anyone who can reach this machine can open and fly it", highlight=False
+    lines = [f"vitlctl gui: {what} at {app.url}"]
+    if not is_loopback(host):
+        lines.append(
+            f"note: bound to {host}, open to the network: every browser and script needs the token in this URL "
+            "(viewer.require_token cannot turn it off here)"
         )
+    elif app.token is None:
+        lines.append(
+            "note: viewer.require_token=false: any local user can open this GUI and fly "
+            "(pages of other origins are still refused)"
+        )
+    return lines
+
+
+def _announce(app, what: str) -> None:
+    for line in announcement(app, what):
+        console.print(line, highlight=False, soft_wrap=True, markup=False)
 
 
 def _serve_until_interrupted(app) -> None:
@@ -67,6 +80,7 @@ def gui_command(
     flights started from the GUI use them and write normal run folders.
     """
     from vitlctl.gui.app import GuiApp
+    from vitlctl.gui.auth import UnguardedServer
     from vitlctl.gui.replay import load_replay
     from vitlctl.pipeline import build_flight
 
@@ -96,6 +110,8 @@ def gui_command(
         ).start()
     except OSError as exc:
         _fail(f"--host/--port: cannot serve there ({exc})")
+    except (ConfigError, UnguardedServer) as exc:
+        _fail(str(exc))
     _announce(app, f"replaying {replay}" if rep is not None else "serving")
     try:
         _serve_until_interrupted(app)
@@ -109,13 +125,17 @@ def fly_with_gui(cfg: DictConfig, out_dir: Path, overrides: list[str] | tuple[st
     """``run_flight`` with the GUI beside it: fed through a bus tap, paced to the wall clock unless
     ``runtime.pace`` was set on the command line.  Returns the ``FlightResult``."""
     from vitlctl.gui.app import GuiApp
+    from vitlctl.gui.auth import UnguardedServer
     from vitlctl.pipeline import FlightControl, run_flight
 
     logging.getLogger("websockets").setLevel(logging.WARNING)  # Hydra's job logging would print every connection
     if not user_set(overrides, "runtime.pace") and "pace" in cfg.runtime:
         cfg.runtime.pace = 1.0
     typed = validate(cfg)
-    app = GuiApp(typed, base_overrides=gui_overrides(overrides), mission=str(cfg.mission.name)).start()
+    try:
+        app = GuiApp(typed, base_overrides=gui_overrides(overrides), mission=str(cfg.mission.name)).start()
+    except UnguardedServer as exc:  # the GUI could not be guarded: the flight does not start (one line, exit 2)
+        raise ConfigError(f"gui=true: {exc}") from None
     _announce(app, f"watching {out_dir}")
     control = FlightControl()
     app.attach_flight(control, Path(out_dir))
