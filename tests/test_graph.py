@@ -172,8 +172,7 @@ def test_the_graphs_roles_are_the_real_time_processes(tmp_path):
     from vitlctl.runtime.wall import endpoints
 
     typed = validate(compose(["runtime=realtime", "scheduling.instances=3", "runtime.base_port=7000",
-                              "runtime.onboard_host=198.18.0.2", "runtime.curve.secret_file=/k",
-                              "runtime.curve.server_public_file=/p"]))
+                              "runtime.onboard_host=198.18.0.2", "runtime.curve.keys_dir=/k"]))
     procs = processes(load_graph("vitl"), typed)
     assert [p.name for p in procs] == ["plant", "ground", "instance-0", "instance-1", "instance-2", "fc", "recorder"]
     assert [p.role.runs for p in procs] == ["nodes", "ground", "instance", "instance", "instance", "nodes", "recorder"]

@@ -79,6 +79,7 @@ def all_messages():
         messages.Command(0.5, 19.0, v(), rng.normal(size=4), r, True),
         messages.Event(0.5, "restart", "instance-1"),
         messages.Failsafe(0.5, "geofence", "land_at", v(), "mocap", "motion capture left the box"),
+        messages.Recording(0.5, False, "/r/flight.mcap", 123456, "/r/flight.mcap: writing failed (File too large)"),
     ]
 
 

@@ -328,13 +328,10 @@ def run_flight_realtime(typed: VitlConfig, out_dir: Path, kill_instance_at: tupl
     from vitlctl.graph import load_graph, processes
     from vitlctl.records import read_topics
     from vitlctl.runtime.supervisor import Supervisor
-    from vitlctl.runtime.wall import ports_in_use
+    from vitlctl.runtime.wall import check_endpoints
 
     build_flight(typed)  # every config error surfaces here, before a process starts
-    busy = ports_in_use(typed.runtime, processes(load_graph(typed.run.pipeline), typed))
-    if busy:
-        raise ConfigError(f"runtime.base_port: port{'s' if len(busy) > 1 else ''} {', '.join(busy)} already in use (another real-time run?); "
-                          f"pick another base, e.g. runtime.base_port={typed.runtime.base_port + 100}")
+    check_endpoints(typed.runtime, processes(load_graph(typed.run.pipeline), typed))  # hosts, CURVE keys, ports
     console = Console() if typed.runtime.show_status else None
     wall0 = time.perf_counter()
     info = Supervisor(typed, out_dir, console).run(kill_instance_at=kill_instance_at, taps=taps, control=control)

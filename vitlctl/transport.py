@@ -8,8 +8,10 @@ are not inflated by JSON.  Every message carries its capture stamp ``t``.
 
 PUB/SUB: each process binds one PUB socket and subscribes to the topics it
 needs on the others.  Endpoints come from config, so ground and onboard can
-be two machines; a non-loopback endpoint requires CURVE keys (files named in
-config, never in the repo).
+be two machines.  Security (``docs/security.md``): without keys only loopback
+endpoints are allowed; with a keys folder (``runtime.curve.keys_dir``, never in
+the repo) every socket uses CURVE, each process with its own key pair, and each
+publisher admits only the clients whose public keys are in the folder (ZAP).
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from __future__ import annotations
 import dataclasses
 import heapq
 import math
+import weakref
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -86,39 +89,165 @@ def is_loopback(endpoint: str) -> bool:
     return host in ("127.0.0.1", "localhost", "::1", "[::1]")
 
 
+KEY_SUFFIX, SECRET_SUFFIX = ".key", ".key_secret"  # zmq.auth's names: <name>.key public, <name>.key_secret secret
+ZAP_DOMAIN = b"vitlctl"  # the publishers' ZAP domain: with it set and enforced, no ZAP handler means no client
+
+
+def key_files(keys_dir: str | Path, name: str) -> tuple[Path, Path]:
+    """Process ``name``'s public and secret certificate files in a keys folder (``~`` expanded)."""
+    folder = Path(keys_dir).expanduser()
+    return folder / f"{name}{KEY_SUFFIX}", folder / f"{name}{SECRET_SUFFIX}"
+
+
+def _certificate(path: Path, secret: bool) -> tuple[bytes, bytes | None]:
+    import zmq.auth
+
+    if not path.is_file():
+        raise TransportError(f"{path}: CURVE key file not found")
+    if secret:
+        mode = path.stat().st_mode & 0o777
+        if mode & 0o077:  # the ssh rule: a secret others can read is no secret
+            raise TransportError(f"{path}: secret key file has mode {mode:04o}; it must be readable by its owner "
+                                 f"only (chmod 600 {path})")
+    try:
+        public, secret_key = zmq.auth.load_certificate(path)
+    except (ValueError, OSError, UnicodeDecodeError) as exc:
+        raise TransportError(f"{path}: not a CURVE certificate ({exc})") from None
+    if secret and secret_key is None:
+        raise TransportError(f"{path}: not a secret key file (no secret-key in it)")
+    for key in (public, secret_key):
+        if key is not None and len(key) != 40:
+            raise TransportError(f"{path}: not a CURVE certificate (a key of {len(key)} characters, not 40)")
+    return public, secret_key
+
+
+def check_keys_dir(keys_dir: str | Path, names: list[str]) -> None:
+    """Raise a one-line ``TransportError`` unless ``keys_dir`` holds a usable key pair for each of ``names``:
+    the public file, the secret file readable by its owner only; the folder itself (whose ``*.key`` files are the
+    publishers' allow-list) writable by its owner only."""
+    folder = Path(keys_dir).expanduser()
+    if not folder.is_dir():
+        raise TransportError(f"{folder}: CURVE keys folder not found (make it with `vitlctl keys generate {folder}`)")
+    mode = folder.stat().st_mode & 0o777
+    if mode & 0o022:  # whoever can write here can add a public key to the allow-list
+        raise TransportError(f"{folder}: keys folder has mode {mode:04o}; others could add a key to the allow-list "
+                             f"(chmod 700 {folder})")
+    if not zmq.has("curve"):
+        raise TransportError("this libzmq was built without CURVE: no encrypted endpoints possible")
+    for name in names:
+        public, secret = key_files(folder, name)
+        _certificate(public, secret=False)
+        _certificate(secret, secret=True)
+
+
+def generate_keys(keys_dir: str | Path, names: list[str]) -> list[tuple[str, bool]]:
+    """A key pair per name in ``keys_dir`` (created 0700 if new) with ``zmq.auth.create_certificates``; secret files
+    0600, public 0644.  A name whose public file exists is kept (its secret may be on the other machine), so
+    adding an instance adds a pair without touching the deployed ones.  Returns ``(name, made)`` per name."""
+    import os
+
+    import zmq.auth
+
+    folder = Path(keys_dir).expanduser()
+    folder.mkdir(mode=0o700, parents=True, exist_ok=True)
+    out = []
+    old = os.umask(0o077)  # the secret is never readable by others, not even between write and chmod
+    try:
+        for name in names:
+            public, secret = key_files(folder, name)
+            if public.exists():
+                out.append((name, False))
+                continue
+            zmq.auth.create_certificates(folder, name)
+            secret.chmod(0o600)
+            public.chmod(0o644)
+            out.append((name, True))
+    finally:
+        os.umask(old)
+    return out
+
+
 @dataclass(frozen=True)
 class CurveKeys:
-    """CURVE key files (ZeroMQ's ``zmq.auth`` format): this side's secret file, the server's public file."""
+    """One process's CURVE identity and whom it trusts, from a keys folder (``vitlctl keys generate``).
 
-    secret_file: str
-    server_public_file: str
+    Its key pair is ``<name>.key`` / ``<name>.key_secret``.  As a client (SUB) it
+    checks each publisher's identity: the public key of the process that binds the
+    endpoint (``servers``: endpoint -> process name).  As a server (PUB) it lets in
+    only clients whose public key is a ``*.key`` in the folder (the allow-list, held
+    by a ZAP handler in its context).  With keys, every socket uses CURVE, loopback too.
+    """
 
-    def load(self) -> tuple[bytes, bytes, bytes]:
-        import zmq.auth
+    keys_dir: str
+    name: str
+    servers: dict[str, str] = dataclasses.field(default_factory=dict)
 
-        for path in (self.secret_file, self.server_public_file):
-            if not Path(path).is_file():
-                raise TransportError(f"{path}: CURVE key file not found")
-        public, secret = zmq.auth.load_certificate(self.secret_file)
-        server_public, _ = zmq.auth.load_certificate(self.server_public_file)
-        if secret is None:
-            raise TransportError(f"{self.secret_file}: not a secret key file")
-        return public, secret, server_public
+    def own(self) -> tuple[bytes, bytes]:
+        """This process's public and secret key (z85)."""
+        public, secret = _certificate(key_files(self.keys_dir, self.name)[1], secret=True)
+        return public, secret
+
+    def server_public(self, endpoint: str) -> bytes:
+        """The public key of the process that binds ``endpoint``."""
+        name = self.servers.get(endpoint)
+        if name is None:
+            raise TransportError(f"{endpoint}: no process of this run binds it, so its CURVE key is unknown")
+        return _certificate(key_files(self.keys_dir, name)[0], secret=False)[0]
+
+
+_ZAP: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # context -> its ThreadAuthenticator
+
+
+def _authenticate(ctx: zmq.Context, keys: CurveKeys) -> None:
+    """The ZAP handler of ``ctx`` (one per context, pyzmq's ``ThreadAuthenticator``), its allow-list the keys
+    folder's public keys; started before the first CURVE server socket of the context binds."""
+    auth = _ZAP.get(ctx)
+    if auth is None:
+        from zmq.auth.thread import ThreadAuthenticator
+
+        auth = ThreadAuthenticator(ctx)
+        auth.start()
+        _ZAP[ctx] = auth
+    auth.configure_curve(domain=ZAP_DOMAIN.decode(), location=str(Path(keys.keys_dir).expanduser()))
+
+
+def stop_authenticator(ctx: zmq.Context) -> None:
+    """Stop ``ctx``'s ZAP handler, if it has one (before the context is destroyed: its thread owns sockets)."""
+    auth = _ZAP.pop(ctx, None)
+    if auth is not None:
+        auth.stop()
+
+
+class AuthContext(zmq.Context):
+    """A ``zmq.Context`` that stops its ZAP handler before it closes its sockets."""
+
+    def destroy(self, linger: int | None = None) -> None:
+        stop_authenticator(self)
+        super().destroy(linger=linger)
+
+    def term(self) -> None:
+        stop_authenticator(self)
+        super().term()
 
 
 def secure(sock: zmq.Socket, endpoint: str, keys: CurveKeys | None, server: bool) -> None:
-    """Require CURVE on a non-loopback endpoint (a PUB is the server, a SUB the client)."""
-    if is_loopback(endpoint):
-        return
+    """CURVE on every socket when there are keys; without, only loopback endpoints are allowed.  A PUB is the
+    server: it authenticates its clients (ZAP, enforced: without a handler nobody gets in); a SUB the client: it
+    authenticates the publisher by the public key of the process behind the endpoint."""
     if keys is None:
-        raise TransportError(f"{endpoint}: not loopback, so CURVE keys are required (runtime.curve.*)")
-    public, secret, server_public = keys.load()
+        if is_loopback(endpoint):
+            return
+        raise TransportError(f"{endpoint}: not loopback, so CURVE keys are required (runtime.curve.keys_dir)")
+    public, secret = keys.own()
     sock.curve_secretkey = secret
     sock.curve_publickey = public
     if server:
+        _authenticate(sock.context, keys)
+        sock.zap_domain = ZAP_DOMAIN
+        sock.setsockopt(zmq.ZAP_ENFORCE_DOMAIN, 1)
         sock.curve_server = True
     else:
-        sock.curve_serverkey = server_public
+        sock.curve_serverkey = keys.server_public(endpoint)
 
 
 class Publisher:

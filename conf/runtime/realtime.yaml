@@ -1,7 +1,7 @@
 # Real time: plant, ground, N estimator instances, flight computer and
 # recorder as separate OS processes on the wall clock, over ZeroMQ.  Endpoints
-# bind 127.0.0.1 unless ground_host / onboard_host say otherwise (then CURVE
-# keys are required: runtime.curve.secret_file / server_public_file).
+# bind 127.0.0.1 unless ground_host / onboard_host say otherwise (then
+# runtime.curve.keys_dir is required: `vitlctl keys generate DIR`; see docs/security.md).
 defaults:
   - /schema/runtime/realtime@_here_
   - _self_

@@ -1,8 +1,8 @@
 """The ``vitlctl`` command line (typer): the root app, where every command group is mounted.
 
 One module per group: ``flight`` (``fly``, ``config``), ``bench`` (``bench loop|dkf|accuracy|inference``),
-``soak``, ``report``; ``common`` holds the helpers they share (argument split, config validation).  The
-renderers', GUI's and pose estimator's commands come from ``render/cli.py``, ``gui/cli.py`` and
+``soak``, ``report``, ``keys`` (``keys generate``); ``common`` holds the helpers they share (argument split, config
+validation).  The renderers', GUI's and pose estimator's commands come from ``render/cli.py``, ``gui/cli.py`` and
 ``perception/cli.py``.  Command modules import their heavy libraries inside the command bodies, so
 ``vitlctl --help`` and ``vitlctl config`` stay fast.
 """
@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import typer
 
-from vitlctl.cli import bench, campaign, flight, report, soak
+from vitlctl.cli import bench, campaign, flight, keys, report, soak
 from vitlctl.config import ensure_registered
 from vitlctl.console import PASS_THROUGH
 
@@ -20,6 +20,8 @@ bench_app = typer.Typer(no_args_is_help=True, help="Benchmarks: print a table an
 app.add_typer(bench_app, name="bench")
 campaign_app = typer.Typer(no_args_is_help=True, help="Campaigns: many flights, one verdict each; a table and JSON.")
 app.add_typer(campaign_app, name="campaign")
+keys_app = typer.Typer(no_args_is_help=True, help="CURVE keys of the real-time processes (docs/security.md).")
+app.add_typer(keys_app, name="keys")
 
 
 def _register_subcommands() -> None:
@@ -50,6 +52,7 @@ def _register_commands() -> None:
     app.command("soak", context_settings=PASS_THROUGH)(soak.soak)
     campaign_app.command("faults", context_settings=PASS_THROUGH)(campaign.campaign_faults)
     app.command("report")(report.report)
+    keys_app.command("generate", context_settings=PASS_THROUGH)(keys.keys_generate)
 
 
 _register_subcommands()

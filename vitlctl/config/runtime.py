@@ -30,10 +30,11 @@ class LinkConfig:
 
 @dataclass
 class CurveConfig:
-    """CURVE keys for endpoints that are not loopback (zmq.auth certificate files; never in the repo)."""
+    """CURVE encryption and authentication of the ZeroMQ endpoints (``docs/security.md``; keys never in the repo)."""
 
-    secret_file: str = fld("", "this side's secret certificate file")
-    server_public_file: str = fld("", "the publishers' public certificate file")
+    keys_dir: str = fld("", "folder made by `vitlctl keys generate DIR`: a key pair per process (<process>.key "
+                            "public, <process>.key_secret secret, mode 0600), its *.key files the publishers' "
+                            "allow-list; set, every socket uses CURVE (loopback too); empty: loopback endpoints only")
 
 
 @dataclass
@@ -42,8 +43,10 @@ class RealtimeRuntimeConfig:
 
     _target_: str = "vitlctl.runtime.realtime.RealtimeRuntime"
     dt_s: float = fld(0.005, "plant, IMU, Vicon and control period", unit="s", gt=0, le=0.1)
-    ground_host: str = fld("127.0.0.1", "address the plant and ground processes bind")
-    onboard_host: str = fld("127.0.0.1", "address the onboard processes bind")
+    ground_host: str = fld("127.0.0.1", "address of this machine the supervisor and the ground roles' processes bind; "
+                           "not loopback: runtime.curve.keys_dir is required")
+    onboard_host: str = fld("127.0.0.1", "address of this machine the onboard roles' processes bind; not loopback: "
+                            "runtime.curve.keys_dir is required")
     base_port: int = fld(5600, "first TCP port; each process binds base_port + its slot", ge=1024, le=65000)
     link: LinkConfig = field(default_factory=LinkConfig)
     curve: CurveConfig = field(default_factory=CurveConfig)

@@ -23,15 +23,13 @@ class _Stream:
         self.with_fc = with_fc
 
     def __enter__(self):
-        import zmq
-
-        from vitlctl.transport import Publisher, Subscriber
+        from vitlctl.transport import AuthContext, Publisher, Subscriber
 
         sup, cfg = self.sup, self.cfg
         runs = ("ground", "instance", "nodes") if self.with_fc else ("ground", "instance")
         sup.children = {p.name: sup.supervised(p, scripted=True) for p in sup.procs if p.role.runs in runs}
-        self.ctx = zmq.Context()
-        keys = _keys(cfg.runtime)
+        self.ctx = AuthContext()
+        keys = _keys(cfg.runtime, SUPERVISOR, sup.eps)
         self.ctl = Publisher(self.ctx, sup.eps[SUPERVISOR], keys)
         self.status = Subscriber(self.ctx, [sup.eps[x] for x in sup.children], ["status."], keys)
         self.fixes = Subscriber(self.ctx, [sup.eps[x] for x in sup.instances], ["fix"], keys)

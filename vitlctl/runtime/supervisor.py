@@ -165,18 +165,16 @@ class Supervisor:
         ``control`` (a ``FlightControl``) is polled for Land (sent to the flight
         computer) and Abort (the flight stops as ``aborted``).
         """
-        import zmq
-
         from vitlctl.messages import Event
         from vitlctl.console import noteworthy
         from vitlctl.nodes.safety import FLIGHT_ENDS
-        from vitlctl.transport import Publisher, Subscriber
+        from vitlctl.transport import AuthContext, Publisher, Subscriber
 
         for p in self.procs:
             self.children[p.name] = self.supervised(p)
         recorder = self.recorder
-        ctx = zmq.Context()
-        keys = _keys(self.rt)
+        ctx = AuthContext()
+        keys = _keys(self.rt, SUPERVISOR, self.eps)
         ctl = Publisher(ctx, self.eps[SUPERVISOR], keys)
         status = Subscriber(ctx, [ep for n, ep in self.eps.items() if n != SUPERVISOR], ["status.", "events"], keys)
         time.sleep(0.2)  # let the subscriptions reach the children's publishers

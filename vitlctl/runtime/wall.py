@@ -23,20 +23,84 @@ def endpoints(cfg: RealtimeRuntimeConfig, procs) -> dict[str, str]:
     return eps
 
 
+def _bind_probe(host: str, port: int) -> OSError | None:
+    """Bind ``host:port`` as ZeroMQ would (``SO_REUSEADDR``: only a live listener blocks); the error, or None."""
+    import socket
+
+    try:
+        family, _, _, _, addr = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)[0]
+    except socket.gaierror as exc:
+        return exc
+    with socket.socket(family, socket.SOCK_STREAM) as sk:
+        sk.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            sk.bind(addr)
+        except OSError as exc:
+            return exc
+    return None
+
+
 def ports_in_use(cfg: RealtimeRuntimeConfig, procs) -> list[str]:
     """The endpoints whose TCP port something on this machine already holds (another real-time run)."""
-    import socket
+    import errno
 
     busy = []
     for name, ep in endpoints(cfg, procs).items():
         host, _, port = ep.removeprefix("tcp://").rpartition(":")
-        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sk:
-            sk.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as ZeroMQ binds: only a live listener blocks
-            try:
-                sk.bind((host, int(port)))
-            except OSError:
-                busy.append(f"{port} ({name})")
+        exc = _bind_probe(host, int(port))
+        if exc is not None and exc.errno == errno.EADDRINUSE:  # another error is the host's (host_problem)
+            busy.append(f"{port} ({name})")
     return busy
+
+
+def host_problem(host: str) -> str | None:
+    """Why processes cannot bind ``host`` here (every process runs on the supervisor's machine), or None."""
+    import errno
+    import socket
+
+    exc = _bind_probe(host, 0)
+    if exc is None:
+        return None
+    if isinstance(exc, socket.gaierror):
+        return f"{host!r} is not an address (cannot resolve it: {exc.strerror})"
+    if exc.errno == errno.EADDRNOTAVAIL:
+        return f"{host} is not an address of this machine"
+    return f"cannot bind {host} ({exc.strerror})"
+
+
+def key_names(procs) -> list[str]:
+    """Whose key pairs a run needs: the supervisor's and each process's (``<name>.key`` / ``.key_secret``)."""
+    return [SUPERVISOR, *(p.name for p in procs)]
+
+
+def check_endpoints(cfg: RealtimeRuntimeConfig, procs) -> None:
+    """Before any process starts: the hosts are this machine's, the CURVE keys are there when an endpoint is not
+    loopback (or a keys folder is given), the ports are free.  Each problem is a one-line ``ConfigError``."""
+    from vitlctl.config import ConfigError
+    from vitlctl.transport import TransportError, check_keys_dir, is_loopback
+
+    for key in ("ground_host", "onboard_host"):
+        problem = host_problem(getattr(cfg, key))
+        if problem:
+            raise ConfigError(f"runtime.{key}: {problem}")
+    names = key_names(procs)
+    if cfg.curve.keys_dir:
+        try:
+            check_keys_dir(cfg.curve.keys_dir, names)
+        except TransportError as exc:
+            raise ConfigError(f"runtime.curve.keys_dir: {exc}") from None
+    else:
+        for key in ("ground_host", "onboard_host"):
+            host = getattr(cfg, key)
+            if not is_loopback(f"tcp://{host}:0"):
+                raise ConfigError(
+                    f"runtime.{key}={host} is not loopback, so every process needs a CURVE key pair: set "
+                    f"runtime.curve.keys_dir to a folder made by `vitlctl keys generate DIR` (pairs for "
+                    f"{', '.join(names)})")
+    busy = ports_in_use(cfg, procs)
+    if busy:
+        raise ConfigError(f"runtime.base_port: port{'s' if len(busy) > 1 else ''} {', '.join(busy)} already in use "
+                          f"(another real-time run?); pick another base, e.g. runtime.base_port={cfg.base_port + 100}")
 
 
 @dataclass
@@ -63,12 +127,14 @@ class ProcessSpec:
         return self.process.instance
 
 
-def _keys(cfg: RealtimeRuntimeConfig):
+def _keys(cfg: RealtimeRuntimeConfig, name: str = SUPERVISOR, eps: dict[str, str] | None = None):
+    """Process ``name``'s CURVE keys (``eps``: the run's endpoints, whose processes' public keys it checks
+    publishers by), or None without a keys folder (loopback only)."""
     from vitlctl.transport import CurveKeys
 
-    if cfg.curve.secret_file and cfg.curve.server_public_file:
-        return CurveKeys(cfg.curve.secret_file, cfg.curve.server_public_file)
-    return None
+    if not cfg.curve.keys_dir:
+        return None
+    return CurveKeys(cfg.curve.keys_dir, name, {ep: n for n, ep in (eps or {}).items()})
 
 
 class _Clock:
@@ -142,16 +208,14 @@ def _set_priority(spec: ProcessSpec) -> None:
 
 
 def _child_setup(spec: ProcessSpec):
-    """Common start of every child: ignore Ctrl-C (the supervisor stops us), open the sockets."""
-    import zmq
-
-    from vitlctl.transport import Publisher, Subscriber
+    """Common start of every child: ignore Ctrl-C (the supervisor stops us), open the sockets (with this process's
+    own CURVE key pair where the run has keys)."""
+    from vitlctl.transport import AuthContext, Publisher, Subscriber
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     _set_priority(spec)
-    ctx = zmq.Context()
-    rt = spec.config.runtime
-    keys = _keys(rt)
+    ctx = AuthContext()
+    keys = _keys(spec.config.runtime, spec.name, spec.endpoints)
     pub = Publisher(ctx, spec.endpoints[spec.name], keys)
     control = Subscriber(ctx, [spec.endpoints[SUPERVISOR]], ["control"], keys)
     return ctx, pub, control, keys
