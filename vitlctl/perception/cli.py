@@ -49,6 +49,9 @@ def train_cmd(
                               "or inference checkpoint, e.g. checkpoints/tnnmo_cpu.pt) with a fresh optimiser and "
                               "schedule; --depth/--width/--d-model/--layers are then the checkpoint's."),
     ship_to: Path = typer.Option(None, help="Also write the EMA weights as an inference checkpoint here."),
+    envelope: str = typer.Option("corridor", help="Where the frames are drawn: corridor (the outback corridor, "
+                                 "data.TRAIN_ENVELOPE) or volume (the flight volume, volume.FLIGHT_VOLUME: 2-25 m, "
+                                 "3-45 deg up, +-60 deg about the stern axis, -1.5..+1 EV)."),
 ):
     """Train TNN-MO on the project's own renders (seeded, resumable, validation curve in the run folder)."""
     from vitlctl.perception.model import TnnmoModelConfig
@@ -68,6 +71,10 @@ def train_cmd(
         _fail(f"--warmup-steps: must be >= 0, got {warmup_steps}")
     if n_train_gaussian <= 0:
         _fail(f"--n-train-gaussian: must be > 0, got {n_train_gaussian}")
+    from vitlctl.perception.train import ENVELOPES
+
+    if envelope not in ENVELOPES:
+        _fail(f"--envelope: one of {', '.join(ENVELOPES)}, got {envelope!r}")
     if init is not None and resume is not None:
         _fail("--init and --resume: give one of them (a resumed run keeps its own weights)")
     if init is not None and not Path(init).is_file():
@@ -81,7 +88,7 @@ def train_cmd(
                           val_seed=data_seed + 1, checkpoint_every=checkpoint_every, keep_every=keep_every,
                           val_every=val_every, threads=threads, bf16=bf16, max_minutes=max_minutes, model=model,
                           gaussian_fraction=gaussian_fraction, n_train_gaussian=n_train_gaussian,
-                          gaussian_seed=gaussian_seed, init=str(init) if init else "")
+                          gaussian_seed=gaussian_seed, init=str(init) if init else "", envelope=envelope)
     try:
         row = train(cfg, run_dir, resume=resume, log=lambda m: console.print(m, highlight=False))
     except FileNotFoundError as exc:
@@ -135,6 +142,15 @@ def eval_perception_cmd(
     cov_scale: float = typer.Option(None, help="Scale of the fixes' covariance (default: perception=tnnmo's)."),
     calibration: bool = typer.Option(False, "--calibration", help="Use the calibration frames (data.CALIBRATION_SEED) "
                                      "instead of the held-out ones: the per-frame covariance scale is measured there."),
+    volume: bool = typer.Option(False, "--volume", help="Over the flight volume (volume.FLIGHT_VOLUME), by bin of "
+                                "range, elevation, azimuth, lighting, share in frame and renderer, instead of the "
+                                "outback mission's envelope."),
+    renderers: str = typer.Option("mesh,gaussian", help="--volume: the renderers whose frames are evaluated "
+                                  "(comma-separated; n frames each)."),
+    outside: int = typer.Option(0, help="--volume: also this many frames per renderer from outside the volume (the "
+                                "estimator must refuse them)."),
+    checkpoint_splats: Path = typer.Option(None, help="--volume: the checkpoint for Gaussian-splat frames (default: "
+                                           "perception=tnnmo's checkpoint_splats, or --checkpoint when that is given)."),
 ):
     """Pose error (m, % of range, deg), correct-fix rate, gross errors and NEES on renders the model never saw."""
     from rich.progress import Progress
@@ -153,6 +169,9 @@ def eval_perception_cmd(
     scale = TnnmoPerceptionConfig().cov_scale if cov_scale is None else cov_scale
     if not scale > 0:
         _fail(f"--cov-scale: must be > 0, got {scale}")
+    if volume:
+        _eval_volume(n, seed, checkpoint, checkpoint_splats, renderers, outside, threads, scale, json_path)
+        return
     try:
         est = TnnmoEstimator(checkpoint, threads=threads, cov_scale=scale)
     except FileNotFoundError as exc:
@@ -161,6 +180,42 @@ def eval_perception_cmd(
         task = bar.add_task("evaluating", total=n)
         res = evaluate(est, n=n, seed=seed, progress=lambda i, _n: bar.update(task, completed=i))
     print_table(res, console)
+    json_path.parent.mkdir(parents=True, exist_ok=True)
+    json_path.write_text(json.dumps(res, indent=2))
+    console.print(f"wrote {json_path}", highlight=False)
+
+
+def _eval_volume(n: int, seed: int, checkpoint, checkpoint_splats, renderers: str, outside: int, threads: int,
+                 scale: float, json_path: Path) -> None:
+    """``eval perception --volume``: every renderer's frames through the checkpoint a flight would use for it."""
+    from rich.progress import Progress
+
+    from vitlctl.config.perception import TnnmoPerceptionConfig
+    from vitlctl.perception.data import RENDERERS, make_renderer
+    from vitlctl.perception.estimator import TnnmoEstimator
+    from vitlctl.perception.eval import evaluate_volume, print_volume_table
+
+    names = [r.strip() for r in renderers.split(",") if r.strip()]
+    bad = [r for r in names if r not in RENDERERS]
+    if bad or not names:
+        _fail(f"--renderers: {', '.join(bad) or 'none given'}: one or more of {', '.join(RENDERERS)}")
+    if outside < 0:
+        _fail(f"--outside: must be >= 0, got {outside}")
+    pc = TnnmoPerceptionConfig()
+    mesh_ck = checkpoint or Path(pc.checkpoint)
+    splat_ck = checkpoint_splats or checkpoint or Path(pc.checkpoint_splats or pc.checkpoint)
+    estimators = {}
+    try:
+        for name in names:
+            est = TnnmoEstimator(splat_ck if name == "gaussian" else mesh_ck, threads=threads, cov_scale=scale)
+            estimators[name] = (est, make_renderer(name))
+    except FileNotFoundError as exc:
+        _fail(str(exc))
+    with Progress(console=console, transient=True) as bar:
+        task = bar.add_task("evaluating", total=len(names) * (n + outside))
+        res = evaluate_volume(estimators, n=n, seed=seed, n_outside=outside,
+                              progress=lambda i, _n: bar.update(task, completed=i))
+    print_volume_table(res, console)
     json_path.parent.mkdir(parents=True, exist_ok=True)
     json_path.write_text(json.dumps(res, indent=2))
     console.print(f"wrote {json_path}", highlight=False)

@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from vitlctl.frames import Pose
+from vitlctl.perception.volume import FlightVolume
 from vitlctl.scene.ship import COMPONENTS, KEYPOINTS_PER_COMPONENT
 
 N_COMPONENTS = len(COMPONENTS)
@@ -66,6 +67,14 @@ class PoseEnvelope:
     @staticmethod
     def from_dict(d: dict) -> "PoseEnvelope":
         return PoseEnvelope(**{k: tuple(v) if isinstance(v, (list, tuple)) else v for k, v in d.items()})
+
+
+def envelope_from_dict(d: dict) -> PoseEnvelope | FlightVolume:
+    """A ``PoseEnvelope`` or a ``volume.FlightVolume`` from the dict a checkpoint or a cache stores."""
+    d = dict(d)
+    if d.pop("kind", "") == "volume":
+        return FlightVolume(**{k: tuple(v) if isinstance(v, (list, tuple)) else v for k, v in d.items()})
+    return PoseEnvelope.from_dict(d)
 
 
 TRAIN_ENVELOPE = PoseEnvelope()
@@ -112,19 +121,31 @@ class Sample:
     visible: np.ndarray  # (6, 32) bool
     depth_m: np.ndarray  # (6, 32) float32 camera z
     T_SC: np.ndarray  # (4, 4) camera pose in S
+    exposure_ev: float = float("nan")  # the look's exposure where the data set sets it (a flight volume's)
 
 
-def render_sample(renderer, env: PoseEnvelope, seed: int, index: int, factor: int = 1) -> Sample:
-    """Frame ``index`` of the data set ``seed``: pose and appearance from ``default_rng([seed, index])``."""
+def render_sample(renderer, env, seed: int, index: int, factor: int = 1) -> Sample:
+    """Frame ``index`` of the data set ``seed``: pose and appearance from ``default_rng([seed, index])``.
+
+    ``env`` is a ``PoseEnvelope`` (the look's exposure as the renderer randomises it) or a
+    ``volume.FlightVolume`` (which draws the exposure too)."""
+    from dataclasses import replace
+
     rng = np.random.default_rng([seed, index])
-    T_SB = sample_body_pose(env, rng)
-    frame = renderer.render_body(T_SB, rng)
+    ev = float("nan")
+    if getattr(env, "kind", "") == "volume":
+        T_SB, ev = env.sample(rng)
+        look = replace(renderer.appearance(rng), exposure_ev=ev)
+        frame = renderer.render(renderer.camera.pose_in_ship(T_SB), rng, look=look)
+    else:
+        T_SB = sample_body_pose(env, rng)
+        frame = renderer.render_body(T_SB, rng)
     T = np.eye(4)
     T[:3, :3] = frame.T_SC.R
     T[:3, 3] = frame.T_SC.p
     kp = frame.keypoints
     return Sample(downsample(frame.image, factor), kp.uv.astype(np.float32), kp.visible.copy(),
-                  kp.depth_m.astype(np.float32), T)
+                  kp.depth_m.astype(np.float32), T, ev)
 
 
 # --------------------------------------------------------------------------- the on-disk cache
@@ -142,7 +163,7 @@ class CacheSpec:
     n: int
     seed: int
     factor: int
-    envelope: PoseEnvelope
+    envelope: PoseEnvelope  # or a volume.FlightVolume
     width_px: int = 640
     height_px: int = 480
     version: int = 1
@@ -212,7 +233,7 @@ _RENDERERS: dict[str, object] = {}
 
 def _fill_frames(folder, spec_json, start, stop) -> None:
     d = json.loads(spec_json)
-    env = PoseEnvelope(**{k: tuple(v) if isinstance(v, list) else v for k, v in d["envelope"].items()})
+    env = envelope_from_dict(d["envelope"])
     name = d.get("renderer", "mesh")
     if name not in _RENDERERS:
         _RENDERERS[name] = make_renderer(name)

@@ -40,7 +40,7 @@ import torch
 from vitlctl.frames import Pose
 from vitlctl.messages import PoseMeasurement
 from vitlctl.config.perception import TnnmoPerceptionConfig
-from vitlctl.perception.data import TRAIN_ENVELOPE, PoseEnvelope
+from vitlctl.perception.data import TRAIN_ENVELOPE, PoseEnvelope, envelope_from_dict
 from vitlctl.perception.fusion import ComponentFix, FusedFix, fuse
 from vitlctl.perception.pnp import MIN_POINTS, PnpResult, solve_component
 from vitlctl.scene.ship import build_ship
@@ -113,7 +113,7 @@ class TnnmoEstimator:
         self.K = np.asarray(K, dtype=float)
         self.T_CB = T_BC.inverse()
         stored = self.checkpoint_info.get("envelope")
-        self.envelope = envelope or (PoseEnvelope.from_dict(stored) if stored else TRAIN_ENVELOPE)
+        self.envelope = envelope or (envelope_from_dict(stored) if stored else TRAIN_ENVELOPE)
         self.check_envelope = check_envelope
         self.image_size = tuple(image_size)
         self.presence_threshold = presence_threshold

@@ -217,3 +217,196 @@ def print_table(res: dict, console) -> None:
     bad = {k: v for k, v in res["no_fix"].items() if v}
     if bad:
         console.print("no fix: " + ", ".join(f"{k} {v}" for k, v in bad.items()), highlight=False)
+
+
+# --------------------------------------------------------------------------- over the flight volume, by bin
+
+GATE_NEES_6DOF = float(chi2.ppf(0.999, 6))
+"""A wrong fix whose NEES is under this (the 99.9 % chi2_6 bound) is one the filter's gate would take: gross and
+confident."""
+VOLUME_CORRECT_PCT = 5.0
+"""Over the volume a fix is correct within this % of the range to the landing spot ..."""
+VOLUME_BINS: dict[str, tuple[float, ...]] = {
+    "range_m": (2.0, 5.0, 10.0, 15.0, 20.0, 25.0),
+    "elevation_deg": (3.0, 15.0, 30.0, 45.0),
+    "azimuth_deg": (-60.0, -20.0, 20.0, 60.0),
+    "exposure_ev": (-1.5, -0.5, 0.5, 1.0),
+    "in_frame": (0.3, 0.6, 0.9, 1.0),
+}
+"""Bin edges of each coordinate the volume's figures are given by (plus the renderer)."""
+
+
+def outside_volume(volume) -> "FlightVolume":  # noqa: F821 - the type lives in volume.py
+    """A wider volume for the frames the estimator must refuse: ranges to 40 m, elevation to 70 deg, azimuth to
+    +-120 deg, attitude to 30 deg, lighting -3 .. +2 EV (``evaluate_volume`` keeps only poses outside ``volume``)."""
+    from dataclasses import replace
+
+    return replace(volume, range_m=(1.0, 40.0), elevation_deg=(-2.0, 70.0), azimuth_deg=(-120.0, 120.0),
+                   attitude_deg=30.0, exposure_ev=(-3.0, 2.0), wild_fraction=0.0)
+
+
+def _volume_row(estimator, s, volume, renderer_name: str, i: int) -> dict:
+    from vitlctl.perception.volume import in_frame_fraction
+
+    T_true = Pose(s.T_SC[:3, :3], s.T_SC[:3, 3])
+    T_SB = T_true.compose(estimator.T_CB)
+    c = volume.coordinates(T_SB)
+    frac = in_frame_fraction(s.uv, s.depth_m)
+    in_view = int(np.sum(s.visible.sum(-1) >= 4))
+    row = {**c, "exposure_ev": float(s.exposure_ev), "in_frame": frac, "components_in_view": in_view,
+           "renderer": renderer_name, "in_volume": bool(volume.contains(T_SB) and frac >= volume.min_in_frame),
+           "fix": False, "correct": False, "gross_confident": False}
+    t0 = time.perf_counter()
+    d = estimator.estimate_detailed(s.image, 0.1 * i)
+    row["inference_s"] = time.perf_counter() - t0
+    row["reason"] = d.reason
+    row["components_fixed"] = sorted(int(k) for k in d.components)
+    if d.fix is not None:
+        e, _pp, rr = pose_errors(T_true, d.fix.R, d.fix.p)
+        spot = float(np.linalg.norm(T_true.p - np.asarray(LANDING_SPOT_M)))
+        pct = 100.0 * e / max(spot, 1e-9)
+        nz = nees(fix_error(T_true, d.fix.R, d.fix.p), d.fix.cov)
+        correct = pct <= VOLUME_CORRECT_PCT and rr <= CORRECT_DEG
+        row.update(fix=True, e_m=e, pct_spot=pct, rot=rr, nees=nz, correct=correct,
+                   gross_confident=(not correct) and nz <= GATE_NEES_6DOF)
+    return row
+
+
+def volume_figures(rows: list[dict]) -> dict:
+    """The issue's figures for a set of frames: correct-fix rate (also where two components are in view), gross
+    errors passed as confident fixes, errors of the fixes (% of the range to the landing spot, m, deg), NEES."""
+    n = len(rows)
+    fixes = [r for r in rows if r["fix"]]
+    two = [r for r in rows if r["components_in_view"] >= 2]
+    pick = lambda key: [r[key] for r in fixes]  # noqa: E731
+    rate = lambda k, rs: (sum(r[k] for r in rs) / len(rs)) if rs else float("nan")  # noqa: E731
+    return {
+        "frames": n,
+        "fix_rate": len(fixes) / n if n else float("nan"),
+        "correct_rate": rate("correct", rows),
+        "correct_rate_two_in_view": rate("correct", two),
+        "frames_two_in_view": len(two),
+        "gross_confident": int(sum(r["gross_confident"] for r in rows)),
+        "gross_confident_rate": rate("gross_confident", rows),
+        "pct_landing_range_median": _med(pick("pct_spot")),
+        "pct_landing_range_p90": _pct(pick("pct_spot"), 90),
+        "position_m_median": _med(pick("e_m")),
+        "position_m_p90": _pct(pick("e_m"), 90),
+        "rotation_deg_median": _med(pick("rot")),
+        "rotation_deg_p90": _pct(pick("rot"), 90),
+        "nees_median": _med(pick("nees")),
+    }
+
+
+def binned(rows: list[dict], bins: dict[str, tuple[float, ...]] = VOLUME_BINS) -> dict[str, dict[str, dict]]:
+    """``{coordinate: {"lo..hi": figures}}`` over ``bins``, and ``{"renderer": {name: figures}}``."""
+    out: dict[str, dict[str, dict]] = {}
+    for key, edges in bins.items():
+        out[key] = {}
+        for k, (lo, hi) in enumerate(zip(edges[:-1], edges[1:])):
+            last = k == len(edges) - 2
+            sel = [r for r in rows if lo <= r[key] < hi or (last and r[key] == hi)]
+            out[key][f"{lo:g}..{hi:g}"] = volume_figures(sel)
+    out["renderer"] = {name: volume_figures([r for r in rows if r["renderer"] == name])
+                       for name in sorted({r["renderer"] for r in rows})}
+    return out
+
+
+def per_component_rates(rows: list[dict], visible: list[np.ndarray]) -> dict[str, dict]:
+    """Each component: frames where it is visible (4+ keypoints) and the share of those where it gave its own fix."""
+    out = {}
+    for k, name in enumerate(COMPONENTS):
+        seen = [r for r, v in zip(rows, visible) if v[k]]
+        out[name] = {"visible_frames": len(seen),
+                     "detected_when_visible": (sum(k in r["components_fixed"] for r in seen) / len(seen)) if seen
+                     else float("nan")}
+    return out
+
+
+def evaluate_volume(estimators: dict, n: int = 200, seed: int = EVAL_SEED, volume=None, n_outside: int = 0,
+                    progress=None) -> dict:
+    """``estimators``: renderer name -> (estimator, renderer).  ``n`` held-out frames per renderer drawn over
+    ``volume`` (default ``volume.FLIGHT_VOLUME``) with seed ``seed``, plus ``n_outside`` per renderer drawn
+    outside it (``outside_volume``); figures overall, by bin, per component, and for the frames outside."""
+    from vitlctl.perception.volume import FLIGHT_VOLUME
+
+    volume = volume or FLIGHT_VOLUME
+    wide = outside_volume(volume)
+    rows, out_rows, vis = [], [], []
+    total = len(estimators) * (n + n_outside)
+    done = 0
+    for name, (est, renderer) in estimators.items():
+        for i in range(n):
+            s = render_sample(renderer, volume, seed, i)
+            rows.append(_volume_row(est, s, volume, name, i))
+            vis.append(s.visible.sum(-1) >= 4)
+            done += 1
+            if progress:
+                progress(done, total)
+        i, kept = 0, 0
+        while kept < n_outside:  # poses of the wider volume that are not in this one (or show too little ship)
+            s = render_sample(renderer, wide, seed + 1, i)
+            i += 1
+            r = _volume_row(est, s, volume, name, i)
+            if r["in_volume"]:
+                continue
+            out_rows.append(r)
+            kept += 1
+            done += 1
+            if progress:
+                progress(done, total)
+    inside = [r for r in rows if r["in_volume"]]
+    low_frame = [r for r in rows if not r["in_volume"]]
+    return {
+        "n_per_renderer": int(n),
+        "seed": int(seed),
+        "volume": volume.to_dict(),
+        "correct_if": {"pct_landing_range_max": VOLUME_CORRECT_PCT, "rotation_deg_max": CORRECT_DEG},
+        "gross_confident_if": {"nees_max": GATE_NEES_6DOF},
+        "in_volume": volume_figures(inside),
+        "bins": binned(inside),
+        "too_little_in_frame": volume_figures(low_frame),
+        "outside_volume": volume_figures(out_rows) if out_rows else None,
+        "per_component": per_component_rates(rows, vis),
+        "inference_s_median": _med([r["inference_s"] for r in rows]),
+        "checkpoints": {name: str(est.checkpoint) for name, (est, _r) in estimators.items()},
+        "rows": rows + out_rows,
+    }
+
+
+def print_volume_table(res: dict, console) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    console = console if console.is_terminal else Console(width=190)  # a log gets the tables' natural width
+
+    t = Table(title=f"TNN-MO over the flight volume: {res['n_per_renderer']} held-out frames per renderer (seed "
+                    f"{res['seed']}); correct: <= {VOLUME_CORRECT_PCT:g} % of the range to the landing spot and "
+                    f"<= {CORRECT_DEG:g} deg; gross confident: wrong with NEES <= {GATE_NEES_6DOF:.1f}")
+    for col in ("set", "frames", "correct", "correct (2+ in view)", "gross confident", "% range median (p90)",
+                "m median (p90)", "deg median (p90)", "NEES median"):
+        t.add_column(col, justify="left" if col == "set" else "right")
+
+    def row(name, f):
+        if f is None or not f["frames"]:
+            return
+        t.add_row(name, str(f["frames"]), f"{100 * f['correct_rate']:.1f} %",
+                  f"{100 * f['correct_rate_two_in_view']:.1f} %", f"{f['gross_confident']} ({100 * f['gross_confident_rate']:.1f} %)",
+                  f"{f['pct_landing_range_median']:.2f} ({f['pct_landing_range_p90']:.2f})",
+                  f"{f['position_m_median']:.3f} ({f['position_m_p90']:.3f})",
+                  f"{f['rotation_deg_median']:.2f} ({f['rotation_deg_p90']:.2f})", f"{f['nees_median']:.1f}")
+
+    row("[bold]in the volume", res["in_volume"])
+    for key, groups in res["bins"].items():
+        for label, f in groups.items():
+            row(f"  {key} {label}", f)
+    row("[bold]under 30 % of the ship in frame", res["too_little_in_frame"])
+    row("[bold]outside the volume", res["outside_volume"])
+    console.print(t)
+    c = Table(title="per component: its own fix where it is visible (4+ keypoints)")
+    for col in ("component", "visible in", "detected"):
+        c.add_column(col, justify="right" if col != "component" else "left")
+    for name, f in res["per_component"].items():
+        c.add_row(name, str(f["visible_frames"]), f"{100 * f['detected_when_visible']:.0f} %")
+    console.print(c)
+    console.print(f"{1000 * res['inference_s_median']:.0f} ms per frame (median, estimator end to end)", highlight=False)

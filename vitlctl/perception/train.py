@@ -41,9 +41,11 @@ import torch
 import torch.nn.functional as F
 
 from vitlctl.perception.data import MIN_VISIBLE_FOR_PRESENCE, TRAIN_ENVELOPE, CacheSpec, FrameCache, build_cache
+from vitlctl.perception.volume import FLIGHT_VOLUME
 from vitlctl.perception.model import FRAME_HEIGHT, FRAME_WIDTH, Tnnmo, TnnmoModelConfig, count_parameters
 
 CHECKPOINT_VERSION = 1
+ENVELOPES = ("corridor", "volume")  # TrainConfig.envelope: data.TRAIN_ENVELOPE, volume.FLIGHT_VOLUME
 
 
 @dataclass
@@ -75,7 +77,14 @@ class TrainConfig:
     n_val_gaussian: int = 200
     gaussian_seed: int = 101  # seed of the Gaussian training frames; their validation set uses gaussian_seed + 1
     init: str = ""  # checkpoint (training or inference) whose weights and architecture the run starts from
+    envelope: str = "corridor"  # where the frames are drawn: corridor (data.TRAIN_ENVELOPE) or volume (FLIGHT_VOLUME)
     model: TnnmoModelConfig = field(default_factory=TnnmoModelConfig)
+
+    def data_envelope(self):
+        """The poses (and, for the volume, the lighting) this run's frames are drawn from."""
+        if self.envelope not in ENVELOPES:
+            raise ValueError(f"envelope: one of {', '.join(ENVELOPES)}, got {self.envelope!r}")
+        return FLIGHT_VOLUME if self.envelope == "volume" else TRAIN_ENVELOPE
 
     @staticmethod
     def from_dict(d: dict) -> "TrainConfig":
@@ -181,7 +190,7 @@ def save_checkpoint(path: Path, *, model: Tnnmo, ema: Tnnmo, opt, step: int, cfg
         "version": CHECKPOINT_VERSION, "step": step, "model_config": cfg.model.to_dict(), "train_config": asdict(cfg),
         "model": model.state_dict(), "ema": ema.state_dict(), "optimizer": opt.state_dict(),
         "numpy_rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state(), "history": history,
-        "elapsed_s": elapsed_s, "envelope": asdict(TRAIN_ENVELOPE),
+        "elapsed_s": elapsed_s, "envelope": asdict(cfg.data_envelope()),
     }, tmp)
     tmp.replace(path)
 
@@ -351,16 +360,15 @@ def train(cfg: TrainConfig | None, run_dir: Path, resume: Path | None = None, ca
     rng = np.random.default_rng(cfg.seed)
     if caches is None:
         log("preparing the rendered data (cached under runs/cache/perception) ...")
-        train_cache = build_cache(CacheSpec(cfg.n_train, cfg.train_seed, cfg.model.input_downsample, TRAIN_ENVELOPE))
-        val_cache = build_cache(CacheSpec(cfg.n_val, cfg.val_seed, cfg.model.input_downsample, TRAIN_ENVELOPE))
+        env = cfg.data_envelope()
+        train_cache = build_cache(CacheSpec(cfg.n_train, cfg.train_seed, cfg.model.input_downsample, env))
+        val_cache = build_cache(CacheSpec(cfg.n_val, cfg.val_seed, cfg.model.input_downsample, env))
         gtrain_cache = gval_cache = None
         if cfg.gaussian_fraction > 0:
             log("preparing the Gaussian-renderer frames ...")
             f = cfg.model.input_downsample
-            gtrain_cache = build_cache(CacheSpec(cfg.n_train_gaussian, cfg.gaussian_seed, f, TRAIN_ENVELOPE,
-                                                 renderer="gaussian"))
-            gval_cache = build_cache(CacheSpec(cfg.n_val_gaussian, cfg.gaussian_seed + 1, f, TRAIN_ENVELOPE,
-                                               renderer="gaussian"))
+            gtrain_cache = build_cache(CacheSpec(cfg.n_train_gaussian, cfg.gaussian_seed, f, env, renderer="gaussian"))
+            gval_cache = build_cache(CacheSpec(cfg.n_val_gaussian, cfg.gaussian_seed + 1, f, env, renderer="gaussian"))
     else:
         train_cache, val_cache, gtrain_cache, gval_cache = (tuple(caches) + (None, None))[:4]
     if cfg.gaussian_fraction > 0 and gtrain_cache is None:
