@@ -38,6 +38,7 @@ def sample_messages():
         "dkf": messages.FixOutcome(0.1, 0.5, "rejected", "gate", float("nan"), 1),
         "events": messages.Event(0.5, "frame_dropped", "frame 3: instance 1 busy"),
         "failsafe": messages.Failsafe(0.5, "vision_timeout", "land_here", np.zeros(3), "none", "no fix for 2 s"),
+        "recording": messages.Recording(0.5, False, "/r/flight.mcap", 4096, "/r/flight.mcap: writing failed"),
     }
 
 
@@ -155,7 +156,7 @@ def test_2x2_sweep_summary_has_four_rows(cli, tmp_path):
     combos = {(row["estimator"], row["seed"]) for row in rows}
     assert combos == {("truth", "0"), ("truth", "1"), ("mocap", "0"), ("mocap", "1")}
     for row in rows:
-        assert row["status"] == "mission_complete"
+        assert row["status"] == "ok" and row["stop_reason"] == "mission_complete" and row["error"] == ""
         assert float(row["ctl_pos_mae_m"]) < 0.01
     truth = [float(r_["est_pos_mae_m"]) for r_ in rows if r_["estimator"] == "truth"]
     assert truth == [0.0, 0.0]
@@ -172,7 +173,8 @@ def test_ci_sweep_naive_is_worse_than_delayed_at_the_worst_case(cli, tmp_path):
     rows = list(csv.DictReader(open(sweep / "summary.csv")))
     assert len(rows) == 4
     # every job flew and was evaluated: a crashed job (no metrics) or one stopped before take-off fails here
-    assert {row["status"] for row in rows} <= {"mission_complete", "tracking_lost"}, [row["status"] for row in rows]
+    stops = [row["stop_reason"] for row in rows]
+    assert {row["status"] for row in rows} == {"ok"} and set(stops) <= {"mission_complete", "tracking_lost"}, stops
     assert all(row["est_pos_mae_m"] not in ("", None) and float(row["duration_s"]) > 10 for row in rows)
     by = {(row["estimator.mode"], row["perception.inference_s"]): row for row in rows}
 
@@ -180,8 +182,9 @@ def test_ci_sweep_naive_is_worse_than_delayed_at_the_worst_case(cli, tmp_path):
         return float(by[(mode, inference)]["est_pos_mae_m"])
 
     for mode in ("naive", "delayed"):
-        assert by[(mode, "0.0")]["status"] == "mission_complete", mode  # at 0.19 s both fly the mission
-    assert by[("delayed", "0.36")]["status"] == "mission_complete" and float(by[("delayed", "0.36")]["duration_s"]) > 50
+        assert by[(mode, "0.0")]["stop_reason"] == "mission_complete", mode  # at 0.19 s both fly the mission
+    worst = by[("delayed", "0.36")]
+    assert worst["stop_reason"] == "mission_complete" and float(worst["duration_s"]) > 50
     assert err("delayed", "0.36") < 0.066  # the paper's estimation MAE, at its 0.55 s worst case
     assert err("naive", "0.0") > err("delayed", "0.0")  # both complete: naive is already worse at 0.19 s
     # at 0.55 s naive is compared by what it flew before it stopped (or completed): much worse, and worse than at 0.19 s

@@ -281,7 +281,7 @@ def run_flight(cfg: DictConfig, out_dir: Path, record: bool | None = None, extra
         metrics["timing"] = as_json(perception)
     add_node_summaries(metrics, summaries)
     if recorder is not None and "recording" in metrics:
-        metrics["recording"]["unrecorded"] = int(counts.get("unrecorded", 0))
+        metrics["recording"]["unrecorded"] = recorder.unrecorded
     metrics["faults"] = flight.faults.summary()
     metrics.update(
         {

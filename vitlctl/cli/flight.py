@@ -2,7 +2,9 @@
 
 ``fly`` hands its extra arguments to a ``@hydra.main`` function (``vitlctl.fly``), so Hydra overrides,
 ``-m`` multirun and ``hydra/launcher=joblib`` work as in any Hydra app; before that, every job's config
-is composed and validated here so a bad key or value fails with one line and nothing is launched.
+is composed and validated here so a bad key or value fails with one line and nothing is launched.  A job that
+fails later (at launch or in flight) is a ``failed`` row of the sweep's ``summary.csv`` with its error; the
+other jobs run, and the sweep exits 1 (``vitlctl.sweep``).
 """
 
 from __future__ import annotations

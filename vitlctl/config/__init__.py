@@ -80,7 +80,9 @@ def _check_value(key: str, value: Any, meta: dict) -> None:
             ("<=", meta.get("le"), lambda a, b: a <= b),
         ):
             if bound is not None and not ok(v, bound):
-                raise ConfigError(f"{key}: must be {op} {bound}, got {v}")
+                why = f" ({meta['why']})" if meta.get("why") and op.startswith("<") else ""
+                got = f"{v:g}" if isinstance(v, float) and abs(v) >= 1e7 else str(v)  # 1e+08, not 100000000.0
+                raise ConfigError(f"{key}: must be {op} {bound}{why}, got {got}")
 
 
 def _walk(obj: Any, prefix: str) -> None:
@@ -97,6 +99,10 @@ def _walk(obj: Any, prefix: str) -> None:
         if callable(check):
             for msg in check():
                 raise ConfigError(f"{prefix}.{msg}" if prefix else msg)
+        inputs = getattr(obj, "inputs", None)
+        if callable(inputs) and inputs():  # files the option reads: its target checks them (a .ply, in full)
+            for msg in target_of(obj).check_inputs(obj):
+                raise ConfigError(f"{prefix}.{msg}" if prefix else msg)
     elif isinstance(obj, (list, tuple)):
         for i, item in enumerate(obj):
             _walk(item, f"{prefix}[{i}]")
@@ -106,7 +112,8 @@ def _walk(obj: Any, prefix: str) -> None:
 
 
 def validate(cfg: DictConfig):
-    """Typed view of a composed config with every rule checked (raises ``ConfigError``)."""
+    """Typed view of a composed config with every rule checked (raises ``ConfigError``): each field's range, each
+    option's ``check()``, and the files an option reads (``inputs()``) by its target's ``check_inputs(config)``."""
     try:
         obj = OmegaConf.to_object(cfg)
     except Exception as exc:  # noqa: BLE001 - turned into one line for the user

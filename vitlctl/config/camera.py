@@ -6,6 +6,11 @@ from dataclasses import dataclass
 
 from vitlctl.config.fields import fld
 
+# A renderer works in float32 on the image (x renderer.supersample^2 for the mesh one): 4096 x 4096 is 200 MB a
+# frame buffer; the network sees 640 x 480.
+MAX_IMAGE_PX = 4096
+IMAGE_WHY = "MAX_IMAGE_PX: a 4096 x 4096 float frame is 200 MB; the network sees 640 x 480"
+
 
 @dataclass
 class CameraConfig:
@@ -17,8 +22,8 @@ class CameraConfig:
     top-left pixel.
     """
 
-    width_px: int = fld(640, "image width", unit="px", gt=0)
-    height_px: int = fld(480, "image height", unit="px", gt=0)
+    width_px: int = fld(640, "image width", unit="px", gt=0, le=MAX_IMAGE_PX, why=IMAGE_WHY)
+    height_px: int = fld(480, "image height", unit="px", gt=0, le=MAX_IMAGE_PX, why=IMAGE_WHY)
     fx_px: float = fld(420.0, "focal length along x (74.6 deg horizontal field of view at 640 px)", unit="px", gt=0)
     fy_px: float = fld(420.0, "focal length along y", unit="px", gt=0)
     cx_px: float = fld(319.5, "principal point x (pixel centres at integers)", unit="px")

@@ -30,7 +30,8 @@ class DkfEstimatorConfig:
     mode: str = fld("delayed", "delayed: exact, at capture time; naive: the fix treated as current (ablation)",
                     choices=("delayed", "naive"))
     tau_max_s: float = fld(0.6, "oldest fix the history buffer can take (its size); must cover the latency's tail",
-                           unit="s", gt=0)
+                           unit="s", gt=0, le=10.0, why="the buffer holds tau_max_s of 200 Hz states, covariances "
+                                                        "and IMU samples; the paper uses 0.55 s and 5.5 s")
     estimate_gyro_bias: bool = fld(True, "estimate the gyro bias too (15 instead of 12 error states); a VN-100 turn-on bias tilts the estimate otherwise")
     gate_probability: float = fld(0.9999, "chi-square innovation gate on the 6-dof NIS (0 disables)", ge=0, lt=1)
     future_tolerance_s: float = fld(0.01, "fixes stamped later than now + this are rejected", unit="s", ge=0)

@@ -4,6 +4,8 @@
 metadata the validator (``vitlctl.config.validate``) checks after Hydra has
 composed the config, so a bad value fails at start with one line naming the
 key.  Type and unknown-key errors are caught earlier by the structured config.
+``why`` says where a maximum (``le``/``lt``) comes from; a value above it
+reads ``key: must be <= 14400 (<why>), got 1e+08``.
 """
 
 from __future__ import annotations
@@ -24,9 +26,12 @@ def fld(
     le: float | None = None,
     choices: tuple | None = None,
     length: int | None = None,
+    why: str | None = None,
 ):
-    """A documented, range-checked dataclass field.  Bounds apply element-wise to lists."""
-    meta = {"doc": doc, "unit": unit, "gt": gt, "ge": ge, "lt": lt, "le": le, "choices": choices, "length": length}
+    """A documented, range-checked dataclass field.  Bounds apply element-wise to lists; ``why``, the reason for
+    the maximum, is part of its error."""
+    meta = {"doc": doc, "unit": unit, "gt": gt, "ge": ge, "lt": lt, "le": le, "choices": choices, "length": length,
+            "why": why}
     if isinstance(default, (list, dict)) or hasattr(default, "__dataclass_fields__"):
         return field(default_factory=lambda d=default: copy.deepcopy(d), metadata=meta)
     return field(default=default, metadata=meta)

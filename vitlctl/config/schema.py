@@ -29,7 +29,7 @@ from vitlctl.config.estimator import DkfEstimatorConfig, MocapEstimatorConfig, T
 from vitlctl.config.failsafe import FailsafeConfig
 from vitlctl.config.faults import FaultsConfig
 from vitlctl.config.fields import fld
-from vitlctl.config.mission import LegConfig, MissionConfig
+from vitlctl.config.mission import FLIGHT_WHY, MAX_FLIGHT_S, LegConfig, MissionConfig
 from vitlctl.config.perception import OraclePerceptionConfig, TnnmoPerceptionConfig
 from vitlctl.config.renderer import GaussianRendererConfig, MeshRendererConfig
 from vitlctl.config.run import RunConfig
@@ -66,6 +66,17 @@ class VitlConfig:
     viewer: ViewerConfig = field(default_factory=ViewerConfig)
     nodes: dict[str, Any] = field(default_factory=dict)  # nodes an option adds (a plugin's: +nodes=<name>), by name;
     # a graph places each one (built_from: nodes.<name>)
+
+    def check(self) -> list[str]:
+        """The flight's length: the mission's least duration (it needs the vehicle's gear height) and the run's cap,
+        each at most ``MAX_FLIGHT_S``, checked before anything samples the mission on its tick grid."""
+        errs = [f"mission.{m}" for m in self.mission.length_errors(getattr(self.vehicle, "gear_height_m", 0.0))]
+        # runtime.max_duration_s is the runtime options' field (vitlctl/config/runtime.py); its cap is checked here
+        # with the mission's, from the one MAX_FLIGHT_S
+        cap = getattr(self.runtime, "max_duration_s", None)
+        if isinstance(cap, (int, float)) and cap > MAX_FLIGHT_S:
+            errs.append(f"runtime.max_duration_s: must be <= {MAX_FLIGHT_S} ({FLIGHT_WHY}), got {cap:g}")
+        return errs
 
 
 # Schemas that YAML options extend, by group (the built-in ones; plugins add theirs to the ConfigStore).

@@ -339,7 +339,7 @@ def _writer_main(path: str, viz_rate_hz: float, conn, flight_end) -> None:
         try:
             if not told and writer.failed is not None:
                 conn.send(("failed", writer.failed, writer.size_bytes()))
-            conn.send(("counts", {**writer.counts, "unrecorded": writer.unrecorded}))
+            conn.send(("counts", writer.counts, writer.unrecorded))
         except (BrokenPipeError, OSError):
             pass
 
@@ -380,6 +380,7 @@ class McapRecorder:
         self._plain: dict[str, int] = {}  # topics whose messages go out as JSON as they are
         self.counts: dict[str, int] = {}
         self.failure: tuple[str, int] | None = None
+        self.unrecorded = 0  # messages the writer could not write (a full disk), known once closed
         self._closed = False
 
     def poll(self) -> tuple[str, int] | None:
@@ -484,7 +485,7 @@ class McapRecorder:
                 if msg[0] == "failed":
                     self.failure = (msg[1], int(msg[2]))
                     continue
-                counts = msg[1]
+                counts, self.unrecorded = msg[1], int(msg[2])
                 break
         except EOFError:
             raise RecordingError(f"{self.path}: the MCAP writer process exited before finishing the file") from None

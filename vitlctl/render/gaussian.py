@@ -23,7 +23,7 @@ from vitlctl.render import gaussian_cpu as gk
 from vitlctl.render.background import background_image, composite, coprime_stride, to_u8
 from vitlctl.config.renderer import GaussianRendererConfig
 from vitlctl.render.frame import RenderedFrame
-from vitlctl.render.ply import GaussianModel, read_ply
+from vitlctl.render.ply import GaussianModel, PlyFormatError, check_ply, read_ply
 from vitlctl.scene import randomize
 from vitlctl.scene.camera import Camera
 from vitlctl.scene.ship import ShipModel, build_ship, keypoint_view
@@ -137,6 +137,16 @@ class GaussianRenderer:
     """
 
     name = "gaussian"
+
+    @staticmethod
+    def check_inputs(cfg: GaussianRendererConfig) -> list[str]:
+        """The .ply as ``read_ply`` will load it, checked at validation (``check_ply``: bounded memory, the result
+        kept per file and modification time): one line per problem, none for a good file."""
+        try:
+            check_ply(Path(cfg.ply_path).expanduser())
+        except PlyFormatError as exc:
+            return [f"ply_path: {exc}"]
+        return []
 
     def __init__(self, cfg: GaussianRendererConfig | None = None, model: GaussianModel | None = None,
                  ship: ShipModel | None = None, camera: Camera | None = None):
