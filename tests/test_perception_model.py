@@ -105,13 +105,13 @@ def test_resume_restores_step_optimizer_and_gives_the_same_weights(tiny_cache, t
     caches = (tiny_cache, tiny_cache)
     train(_cfg(), tmp_path / "straight", caches=caches, progress=False, log=lambda m: None)
     train(_cfg(), tmp_path / "broken", caches=caches, progress=False, log=lambda m: None, stop_after=2)
-    ck2 = torch.load(tmp_path / "broken" / "checkpoints" / "last.pt", weights_only=False)
+    ck2 = torch.load(tmp_path / "broken" / "checkpoints" / "last.pt", weights_only=True)
     assert ck2["step"] == 2
     assert len(ck2["optimizer"]["state"]) > 0
     assert all(int(s["step"]) == 2 for s in ck2["optimizer"]["state"].values())
     train(None, tmp_path / "broken", resume=tmp_path / "broken", caches=caches, progress=False, log=lambda m: None)
-    a = torch.load(tmp_path / "straight" / "checkpoints" / "last.pt", weights_only=False)
-    b = torch.load(tmp_path / "broken" / "checkpoints" / "last.pt", weights_only=False)
+    a = torch.load(tmp_path / "straight" / "checkpoints" / "last.pt", weights_only=True)
+    b = torch.load(tmp_path / "broken" / "checkpoints" / "last.pt", weights_only=True)
     assert a["step"] == b["step"] == 4
     for k in a["model"]:
         assert torch.allclose(a["model"][k].float(), b["model"][k].float(), atol=1e-6), k
@@ -180,9 +180,53 @@ def test_mixed_training_validates_both_renderers_and_fine_tunes_from_a_checkpoin
     # fine-tune: the run starts from those weights (a vanishing learning rate keeps them) with its own step count
     cfg = _cfg(steps=1, lr=1e-12, init=str(weights), model=TnnmoModelConfig())
     train(cfg, tmp_path / "tuned", caches=caches[:2], progress=False, log=lambda m: None)
-    ck = torch.load(tmp_path / "tuned" / "checkpoints" / "last.pt", weights_only=False)
-    ref = torch.load(weights, weights_only=False)
+    ck = torch.load(tmp_path / "tuned" / "checkpoints" / "last.pt", weights_only=True)
+    ref = torch.load(weights, weights_only=True)
     assert ck["step"] == 1 and ck["model_config"] == ref["model_config"]
     for k, v in ref["state_dict"].items():
         if v.is_floating_point() and "running_" not in k:  # parameters (a train-mode step moves BN statistics)
             assert torch.allclose(ck["model"][k].float(), v.float(), atol=1e-6), k
+
+
+class _Payload:
+    """Unpickling this would call os.getcwd: what a checkpoint that runs code looks like."""
+
+    def __reduce__(self):
+        import os
+
+        return (os.getcwd, ())
+
+
+def test_every_bad_checkpoint_is_one_line_naming_the_file_and_code_is_never_run(tmp_path, cli):
+    from pathlib import Path
+
+    from vitlctl.perception.train import CheckpointError, load_model, read_checkpoint
+
+    shipped = Path(__file__).resolve().parents[1] / "checkpoints" / "tnnmo_cpu.pt"
+    model, ck = load_model(shipped)  # the shipped checkpoints are plain tensors and values
+    assert ck["kind"] == "tnnmo-weights" and sum(p.numel() for p in model.parameters()) == 4_364_167
+    cut = tmp_path / "cut.pt"
+    cut.write_bytes(shipped.read_bytes()[:1_000_000])
+    noise = tmp_path / "noise.pt"
+    noise.write_bytes(np.random.default_rng(0).bytes(4096))
+    code = tmp_path / "code.pt"
+    torch.save({"model_config": {}, "state_dict": {}, "x": _Payload()}, code)
+    other = tmp_path / "other.pt"
+    torch.save({"weights": torch.zeros(3)}, other)
+    wrong = tmp_path / "wrong.pt"
+    torch.save({"model_config": {"d_model": 64}, "state_dict": {"nope": torch.zeros(2)}}, wrong)
+    (tmp_path / "folder.pt").mkdir()
+    says = {cut: "not a readable checkpoint (truncated or corrupt", noise: "not a readable checkpoint",
+            code: "refused: not plain tensors and values", other: "not a TNN-MO checkpoint",
+            wrong: "its weights do not fit its network", tmp_path / "folder.pt": "is a folder",
+            tmp_path / "none.pt": "no such checkpoint"}
+    for path, text in says.items():
+        with pytest.raises(CheckpointError) as info:
+            load_model(path)
+        msg = str(info.value)
+        assert msg.startswith(f"{path}: ") and text in msg and "\n" not in msg, msg
+    with pytest.raises(CheckpointError):
+        read_checkpoint(code)
+    out = cli("eval", "perception", "-n", "1", "--checkpoint", str(code))
+    text = out.stdout + out.stderr
+    assert out.returncode == 2 and f"{code}: refused" in text and "Traceback" not in text, text

@@ -89,14 +89,19 @@ def train_cmd(
                           val_every=val_every, threads=threads, bf16=bf16, max_minutes=max_minutes, model=model,
                           gaussian_fraction=gaussian_fraction, n_train_gaussian=n_train_gaussian,
                           gaussian_seed=gaussian_seed, init=str(init) if init else "", envelope=envelope)
+    from vitlctl.config import ConfigError
+
     try:
         row = train(cfg, run_dir, resume=resume, log=lambda m: console.print(m, highlight=False))
-    except FileNotFoundError as exc:
+    except (FileNotFoundError, ConfigError) as exc:
         _fail(str(exc))
     console.print(f"run folder: {run_dir}  (val.csv, val.json, val.png, checkpoints/last.pt)", highlight=False)
     console.print(json.dumps({k: round(v, 4) if isinstance(v, float) else v for k, v in row.items()}), highlight=False)
     if ship_to:
-        export_weights(run_dir / "checkpoints" / "last.pt", Path(ship_to))
+        try:
+            export_weights(run_dir / "checkpoints" / "last.pt", Path(ship_to))
+        except ConfigError as exc:
+            _fail(str(exc))
         console.print(f"wrote {ship_to}", highlight=False)
 
 
@@ -116,7 +121,12 @@ def export_onnx_cmd(
         _fail(f"{ck}: no such checkpoint")
     if frames <= 0:
         _fail(f"--frames: must be > 0, got {frames}")
-    model, _ = load_model(ck)
+    from vitlctl.config import ConfigError
+
+    try:
+        model, _ = load_model(ck)
+    except ConfigError as exc:
+        _fail(str(exc))
     try:
         with console.status("exporting and checking ..."):
             res = export_and_check(model, out, frames)
@@ -172,9 +182,11 @@ def eval_perception_cmd(
     if volume:
         _eval_volume(n, seed, checkpoint, checkpoint_splats, renderers, outside, threads, scale, json_path)
         return
+    from vitlctl.config import ConfigError
+
     try:
         est = TnnmoEstimator(checkpoint, threads=threads, cov_scale=scale)
-    except FileNotFoundError as exc:
+    except (FileNotFoundError, ConfigError) as exc:
         _fail(str(exc))
     with Progress(console=console, transient=True) as bar:
         task = bar.add_task("evaluating", total=n)
@@ -190,6 +202,7 @@ def _eval_volume(n: int, seed: int, checkpoint, checkpoint_splats, renderers: st
     """``eval perception --volume``: every renderer's frames through the checkpoint a flight would use for it."""
     from rich.progress import Progress
 
+    from vitlctl.config import ConfigError
     from vitlctl.config.perception import TnnmoPerceptionConfig
     from vitlctl.perception.data import RENDERERS, make_renderer
     from vitlctl.perception.estimator import TnnmoEstimator
@@ -209,7 +222,7 @@ def _eval_volume(n: int, seed: int, checkpoint, checkpoint_splats, renderers: st
         for name in names:
             est = TnnmoEstimator(splat_ck if name == "gaussian" else mesh_ck, threads=threads, cov_scale=scale)
             estimators[name] = (est, make_renderer(name))
-    except FileNotFoundError as exc:
+    except (FileNotFoundError, ConfigError) as exc:
         _fail(str(exc))
     with Progress(console=console, transient=True) as bar:
         task = bar.add_task("evaluating", total=len(names) * (n + outside))

@@ -30,6 +30,9 @@ from __future__ import annotations
 
 import csv
 import json
+import pickle
+import re
+import zipfile
 import math
 import time
 from dataclasses import asdict, dataclass, field
@@ -39,6 +42,8 @@ from pathlib import Path
 import numpy as np
 import torch
 import torch.nn.functional as F
+
+from vitlctl.config import ConfigError
 
 from vitlctl.perception.data import MIN_VISIBLE_FOR_PRESENCE, TRAIN_ENVELOPE, CacheSpec, FrameCache, build_cache
 from vitlctl.perception.volume import FLIGHT_VOLUME
@@ -195,9 +200,41 @@ def save_checkpoint(path: Path, *, model: Tnnmo, ema: Tnnmo, opt, step: int, cfg
     tmp.replace(path)
 
 
+class CheckpointError(ConfigError):
+    """A checkpoint that cannot be used: missing, a folder, truncated, corrupt, not ours, or holding code."""
+
+
+def read_checkpoint(path: str | Path, map_location: str = "cpu", need: tuple[str, ...] = ("model_config",)) -> dict:
+    """A training or inference checkpoint as tensors and plain values, loaded with ``weights_only=True`` (a
+    checkpoint that would run code on loading is refused); every problem is one ``CheckpointError`` line naming
+    the file."""
+    path = Path(path)
+    if path.is_dir():
+        raise CheckpointError(f"{path}: is a folder, not a checkpoint file")
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no such checkpoint")
+    if not zipfile.is_zipfile(path):
+        raise CheckpointError(f"{path}: not a readable checkpoint (truncated or corrupt: not a PyTorch archive)")
+    try:
+        ck = torch.load(path, map_location=map_location, weights_only=True)
+    except pickle.UnpicklingError as exc:
+        m = re.search(r"(?:unsupported|Unsupported global:) GLOBAL ([\w.]+)", str(exc))
+        what = f"it would import {m.group(1)}" if m else "it holds objects other than tensors and plain values"
+        raise CheckpointError(f"{path}: refused: not plain tensors and values ({what}; loaded with weights_only)") \
+            from None
+    except (RuntimeError, EOFError, OSError, ValueError, KeyError) as exc:
+        what = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise CheckpointError(f"{path}: not a readable checkpoint (truncated or corrupt: {what})") from None
+    if not isinstance(ck, dict) or any(k not in ck for k in need):
+        raise CheckpointError(f"{path}: not a TNN-MO checkpoint (it has no {', '.join(need)})")
+    if "state_dict" not in ck and "ema" not in ck:
+        raise CheckpointError(f"{path}: not a TNN-MO checkpoint (it has no weights: state_dict or ema)")
+    return ck
+
+
 def export_weights(checkpoint: Path, out: Path, note: dict | None = None) -> Path:
     """A small inference checkpoint (EMA weights in float16, model config, note) from a training checkpoint."""
-    ck = torch.load(checkpoint, map_location="cpu", weights_only=False)
+    ck = read_checkpoint(checkpoint, need=("model_config", "ema", "step", "train_config"))
     state = {k: (v.half() if v.is_floating_point() else v) for k, v in ck["ema"].items()}
     out.parent.mkdir(parents=True, exist_ok=True)
     torch.save({"version": CHECKPOINT_VERSION, "kind": "tnnmo-weights", "model_config": ck["model_config"],
@@ -208,10 +245,14 @@ def export_weights(checkpoint: Path, out: Path, note: dict | None = None) -> Pat
 
 def load_model(path: str | Path, map_location: str = "cpu") -> tuple[Tnnmo, dict]:
     """The network stored in a training or an inference checkpoint (EMA weights, float32, eval mode)."""
-    ck = torch.load(Path(path), map_location=map_location, weights_only=False)
-    model = Tnnmo(TnnmoModelConfig.from_dict(ck["model_config"]))
-    state = ck.get("state_dict") or ck["ema"]
-    model.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in state.items()})
+    ck = read_checkpoint(path, map_location)
+    try:
+        model = Tnnmo(TnnmoModelConfig.from_dict(ck["model_config"]))
+        state = ck.get("state_dict") or ck["ema"]
+        model.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in state.items()})
+    except (RuntimeError, TypeError, ValueError, KeyError, AttributeError) as exc:
+        what = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise CheckpointError(f"{path}: its weights do not fit its network ({what})") from None
     model.eval()
     return model, ck
 
@@ -340,17 +381,15 @@ def train(cfg: TrainConfig | None, run_dir: Path, resume: Path | None = None, ca
     run_dir.mkdir(parents=True, exist_ok=True)
     ck = None
     if resume is not None:
-        ck = torch.load(resolve_resume(resume), map_location="cpu", weights_only=False)
+        ck = read_checkpoint(resolve_resume(resume), need=("model_config", "model", "ema", "optimizer", "step",
+                                                           "train_config", "numpy_rng", "torch_rng", "history"))
         cfg = TrainConfig.from_dict(ck["train_config"]) if cfg is None else cfg
         cfg.model = TnnmoModelConfig.from_dict(ck["model_config"])
     elif cfg is None:
         cfg = TrainConfig()
     init = None
     if ck is None and cfg.init:
-        init_path = Path(cfg.init)
-        if not init_path.exists():
-            raise FileNotFoundError(f"{init_path}: no checkpoint to start from")
-        init = torch.load(init_path, map_location="cpu", weights_only=False)
+        init = read_checkpoint(Path(cfg.init))
         cfg.model = TnnmoModelConfig.from_dict(init["model_config"])
     if not 0.0 <= cfg.gaussian_fraction <= 1.0:
         raise ValueError(f"gaussian_fraction: must be in [0, 1], got {cfg.gaussian_fraction}")
