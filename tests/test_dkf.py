@@ -686,3 +686,73 @@ def test_a_summary_crosses_a_process_as_json_and_comes_back_typed():
     assert orjson.loads(orjson.dumps(s)) == s.as_dict()
     with pytest.raises(ValueError, match=r"FilterSummary: unknown fields \['bogus'\]"):
         FilterSummary.from_dict({**s.as_dict(), "bogus": 1})
+
+
+def test_the_zero_velocity_update_is_the_textbook_gain_on_the_velocity_block():
+    P = np.diag(P0_DIAG).copy()
+    P[3, 6] = P[6, 3] = 0.004  # position x correlated with velocity x
+    s = dkf.make_state(x=[1.0, 2.0, 3.0], v=[0.2, 0.0, -0.1])
+    s2, P2, nis_v = dkf.zero_velocity_update(s, P, 0.01)
+    pv, r = P0_DIAG[6], 0.01**2
+    k = pv / (pv + r)
+    np.testing.assert_allclose(s2[dkf.V_SLICE], [0.2 * (1 - k), 0.0, -0.1 * (1 - k)], rtol=1e-12)
+    assert s2[9] == pytest.approx(1.0 - 0.004 / (pv + r) * 0.2, rel=1e-12)  # the correlated position moves too
+    assert P2[6, 6] == pytest.approx(pv * r / (pv + r), rel=1e-9) and np.allclose(P2, P2.T)
+    assert nis_v == pytest.approx((0.2**2 + 0.1**2) / (pv + r), rel=1e-12)
+    assert np.all(np.linalg.eigvalsh(P2) > 0)
+
+
+def _resting_node(rest: bool):
+    from vitlctl.config import build, compose, validate
+    from vitlctl.graph import ship_pose
+    from vitlctl.messages import Command
+    from vitlctl.scene.camera import Camera
+    from vitlctl.vehicle import Quadrotor
+
+    cfg = validate(compose(["+mission=hover", f"estimator.rest_update={str(rest).lower()}"]))
+    node = build(cfg.estimator, vehicle=Quadrotor(cfg.vehicle), ship=ship_pose(cfg), period_s=0.005,
+                 camera=Camera.from_config(cfg.camera))
+    first = make_fix(np.random.default_rng(7), 0.0, moving=False)
+    node.on_message("fix", first, 0.0)
+    node.on_message("command", Command(0.0, 0.0, np.zeros(3), np.zeros(4), np.eye(3), False), 0.0)
+    r_sb = first.R @ node.T_BC.R.T
+    # a resting vehicle's IMU, 0.05 m/s^2 off in x (a bias the filter has not learnt yet), with noise
+    rest_f = r_sb.T @ np.array([0.0, 0.0, G]) + np.array([0.05, 0.0, 0.0])
+    rng = np.random.default_rng(8)
+    bus = _Sink()
+    for k in range(0, 401):  # 2 s on the deck
+        t = k * 0.005
+        node.on_message("imu", ImuSample(t, rng.normal(0, 1e-3, 3), rest_f + rng.normal(0, 0.02, 3)), t)
+        node.tick(t, bus)
+    return node
+
+
+class _Sink:
+    def publish(self, topic, msg, delay_s=0.0):
+        pass
+
+
+def test_a_vehicle_resting_disarmed_keeps_its_estimate_still():
+    drift = _resting_node(False)
+    still = _resting_node(True)
+    v_drift, v_still = np.linalg.norm(drift.filter.v), np.linalg.norm(still.filter.v)
+    assert v_drift > 0.05 and v_still < 0.005, (v_drift, v_still)  # 2 s on a 0.05 m/s^2 error: ~0.1 m/s without it
+    x0 = still.filter.x  # and the position holds where it came to rest
+    assert np.linalg.norm(drift.filter.x - x0) > 0.03
+    s = still.summary()
+    assert s.rest_updates == 401 and s.rest_gated == 0 and s.fixes_applied == drift.summary().fixes_applied
+    # armed again: no more resting updates
+    from vitlctl.messages import Command
+
+    still.on_message("command", Command(2.0, 15.0, np.zeros(3), np.zeros(4), np.eye(3), True), 2.0)
+    still.tick(2.005, _Sink())
+    assert still.summary().rest_updates == 401
+
+
+def test_a_resting_update_that_contradicts_the_motion_is_refused():
+    P0 = P0_DIAG[:12].copy()
+    P0[6:9] = 0.01**2  # the filter is sure it moves at 1 m/s: not at rest
+    f = make_filter(state0=dkf.make_state(v=[1.0, 0.0, 0.0]), P0=P0)
+    f.predict(ImuSample(0.0, np.zeros(3), np.array([0.0, 0.0, G])))
+    before = f.state.copy()
+    assert not f.rest(0.01) and np.array_equal(f.state, before)

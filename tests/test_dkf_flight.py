@@ -80,7 +80,9 @@ def test_one_flight_nees_bounds_count_its_correlated_samples(outback):
 def test_naive_fusion_is_clearly_worse(outback, monte_carlo):
     d, n = outback["delayed"].metrics, outback["naive"].metrics
     assert d["stop_reason"] == "mission_complete"
-    # treating 0.55 s old fixes as current: the gate rejects them, the filter dead-reckons and the vehicle
-    # leaves its path during the climb; the safety stop (run.abort_tracking_error_m, 3 m) ends the flight
-    assert n["stop_reason"] == "tracking_lost" and n["duration_s"] < 30.0
-    assert n["estimation"]["position"]["mae"] > 3 * monte_carlo[1.0]["metrics"]["est_pos_m"]["worst"]
+    # treating 0.55 s old fixes as current: the gate rejects a third of them (45 of 140 measured) and the
+    # estimate lags the motion by the delay: 8x the delayed filter's error, worse than the paper's 0.066 m.
+    # (Before the resting update the naive filter also started the climb on a velocity drifted on the deck and
+    # lost tracking at 21.7 s; the resting update holds it still there, so it flies the mission, badly.)
+    assert n["estimation"]["position"]["mae"] > max(3 * monte_carlo[1.0]["metrics"]["est_pos_m"]["worst"], 0.066)
+    assert n["consistency"]["rejected"]["gate"] > 20 and d["consistency"]["rejected"]["gate"] <= 2

@@ -42,6 +42,8 @@ class FilterSummary(_Record):
     held: int = 0  # fixes stamped ahead of the IMU time, held until the IMU stream reached them
     backup_fixes: int = 0  # backup-source (motion capture) poses fused after a vision failsafe
     imu_filled: int = 0  # IMU periods bridged on the last good sample during a gap
+    rest_updates: int = 0  # resting (zero-velocity) updates fused while the vehicle sat disarmed
+    rest_gated: int = 0  # resting updates the gate refused (the vehicle was not at rest after all)
 
 
 @dataclass

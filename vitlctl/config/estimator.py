@@ -38,6 +38,9 @@ class DkfEstimatorConfig:
     hold_future_s: float = fld(0.5, "a fix stamped up to this far ahead of the filter's IMU time is held and fused when "
                                     "the IMU stream reaches it (a real-time flight computer running behind its IMU "
                                     "stream); further ahead it is rejected as future", unit="s", ge=0)
+    rest_update: bool = fld(True, "while the controller is disarmed (the vehicle resting on the deck) fuse a "
+                                  "resting update at every IMU sample: the velocity is zero")
+    rest_velocity_sigma_mps: float = fld(0.01, "velocity sigma of the resting update", unit="m/s", gt=0)
     reset_gated_fixes: int = fld(5, "reset attitude and position to the fix after this many consecutive gated fixes "
                                     "(as PX4's EKF2 does; 0: never)", ge=0)
     reset_gated_s: float = fld(1.0, "... when they also span at least this much capture time", unit="s", ge=0)

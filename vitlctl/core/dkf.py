@@ -521,6 +521,35 @@ def update(s, P, z_p, z_R, cov, R_BC, p_BC):
     return s_out, P_out, nis_val
 
 
+def zero_velocity_update(s, P, sigma_v):
+    """The resting update: a measurement that the velocity (in S) is zero, with sigma ``sigma_v`` [m/s] per axis.
+
+    Returns ``(state, P, nis)`` (3 dof NIS of the innovation ``0 - v``); the inputs are not modified.  Linear in
+    the error state (``H`` picks its velocity block, columns 6:9), Joseph-form covariance, and the correction
+    injected as a fix's is (attitude on the manifold, the rest added).
+    """
+    n = P.shape[0]
+    H = np.zeros((3, n))
+    H[:, 6:9] = np.eye(3)
+    Rv = np.eye(3) * float(sigma_v) ** 2
+    r = -np.asarray(s[V_SLICE], dtype=float)
+    S = H @ P @ H.T + Rv
+    K = np.linalg.solve(S, H @ P).T  # P H^T S^-1 (S and P symmetric)
+    nis_val = float(r @ np.linalg.solve(S, r))
+    d = K @ r
+    A = np.eye(n) - K @ H
+    P_out = A @ P @ A.T + K @ Rv @ K.T
+    P_out = 0.5 * (P_out + P_out.T)
+    s_out = np.array(s, dtype=float, copy=True)
+    s_out[R_SLICE] = (s[R_SLICE].reshape(3, 3) @ so3.exp(np.ascontiguousarray(d[0:3]))).reshape(9)
+    s_out[X_SLICE] = s[X_SLICE] + d[3:6]
+    s_out[V_SLICE] = s[V_SLICE] + d[6:9]
+    s_out[15:18] = s[15:18] + d[9:12]
+    if n == 15:
+        s_out[18:21] = s[18:21] + d[12:15]
+    return s_out, P_out, nis_val
+
+
 FIX_OK, FIX_NONFINITE, FIX_BAD_ROTATION, FIX_BAD_COVARIANCE, FIX_NO_COVARIANCE = range(5)
 
 

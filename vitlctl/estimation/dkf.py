@@ -237,6 +237,25 @@ class DelayedKalmanFilter:
             return FuseOutcome("deferred", "", math.nan, t_m, t_now - t_m)
         return self._fuse_valid(t_m, z_p, z_R, cov)
 
+    def rest(self, sigma_v: float, gate_nis: float = float(chi2.ppf(0.9999, 3))) -> bool:
+        """The resting update (``dkf.zero_velocity_update``) at the newest IMU sample's time: the vehicle sits still.
+
+        Applied to the current estimate and to the history's newest entry, so that a fix captured after this
+        sample is fused on top of it; a late fix captured before it re-propagates without it (at most
+        ``tau_max_s`` of dead reckoning, which the next resting update corrects).  Refused (``False``, nothing
+        changed) when the velocity's innovation fails the gate: the vehicle was not at rest after all."""
+        if self._meta[1] == 0:
+            return False
+        s, P, nis_val = dkf.zero_velocity_update(self._cur_s, self._cur_P, sigma_v)
+        if not nis_val <= gate_nis:
+            return False
+        head = self._meta[0]
+        self._cur_s[:] = s
+        self._cur_P[:, :] = P
+        self._buf_s[head] = s
+        self._buf_P[head] = P
+        return True
+
     # ------------------------------------------------------------ outputs
 
     @property

@@ -33,6 +33,14 @@ class DkfEstimator(Node):
     reset after a gate lock-out is also an event on ``/events``.  The full
     covariance goes out on ``/estimate_cov`` at ``cov_rate_hz``, on a fixed time
     grid so that flights of different seeds line up.
+
+    While the controller is disarmed (before take-off and after touch-down: the
+    vehicle rests on the deck) and ``rest_update`` is set, the filter fuses a
+    resting update at every IMU sample: the velocity in S is zero, with sigma
+    ``rest_velocity_sigma_mps`` (``DelayedKalmanFilter.rest``).  The estimate of a
+    vehicle sitting on the deck then does not drift on the IMU's noise and
+    biases, the vision fixes still place it, and they are not gated against a
+    drifted estimate.  Counted apart (``rest_updates``, ``rest_gated``).
     """
 
     name = "estimator"
@@ -78,6 +86,8 @@ class DkfEstimator(Node):
         self._held: list[PoseMeasurement] = []  # fixes ahead of the filter's IMU time, fused when it gets there
         self.held = 0
         self._events: list[Event] = []
+        self.rest_updates = 0
+        self.rest_gated = 0
         self.rejected_before_start: Counter = Counter()  # fixes that failed the checks before the filter started
 
     # -------------------------------------------------------------- inputs
@@ -257,10 +267,22 @@ class DkfEstimator(Node):
         f = self.filter
         if f is None or not f.t == f.t:  # not started, or no IMU sample yet
             return
+        if self.cfg.rest_update:
+            self._rest(f)
         bus.publish("estimate", f.estimate())
         # on a fixed time grid, so that the covariance samples of flights of different seeds line up (Monte-Carlo NEES)
         if self.cov_every and round(t / self.period_s) % self.cov_every == 0:
             bus.publish("estimate_cov", Covariance(f.t, f.P))
+
+    def _rest(self, f: DelayedKalmanFilter) -> None:
+        """The resting update (class docstring) while the controller is disarmed."""
+        cmd = self._command
+        if cmd is None or cmd.armed:
+            return
+        if f.rest(self.cfg.rest_velocity_sigma_mps):
+            self.rest_updates += 1
+        else:
+            self.rest_gated += 1
 
     def summary(self) -> FilterSummary:
         """Fix bookkeeping for metrics.json."""
@@ -269,7 +291,8 @@ class DkfEstimator(Node):
                                  imu_rejected=self.imu_rejected)
         c = self.filter.counts()
         rejected = {k: v + self.rejected_before_start.get(k, 0) for k, v in c["rejected"].items()}
-        return FilterSummary(started=True, fixes_applied=c["applied"], rejected=rejected, mode=self.cfg.mode,
+        return FilterSummary(started=True, fixes_applied=c["applied"], rejected=rejected,
+                             mode=self.cfg.mode, rest_updates=self.rest_updates, rest_gated=self.rest_gated,
                              imu_out_of_order=c["imu_out_of_order"], imu_rejected=self.imu_rejected,
                              resets=c["resets"], held=self.held, backup_fixes=self.backup_fixes,
                              imu_filled=self.imu_filled)
