@@ -368,6 +368,12 @@ def evaluate_volume(estimators: dict, n: int = 200, seed: int = EVAL_SEED, volum
         "too_little_in_frame": volume_figures(low_frame),
         "outside_volume": volume_figures(out_rows) if out_rows else None,
         "per_component": per_component_rates(rows, vis),
+        "cov_scale": {name: float(est.cov_scale) for name, (est, _r) in estimators.items()},
+        # the scale that would bring the in-volume fixes' median NEES to chi2_6's (run on the calibration seed)
+        "cov_scale_for_median_nees": {
+            name: cov_scale_for([r["nees"] * float(est.cov_scale) for r in inside if r["fix"] and r["renderer"] == name])
+            if any(r["fix"] and r["renderer"] == name for r in inside) else float("nan")
+            for name, (est, _r) in estimators.items()},
         "inference_s_median": _med([r["inference_s"] for r in rows]),
         "checkpoints": {name: str(est.checkpoint) for name, (est, _r) in estimators.items()},
         "rows": rows + out_rows,
@@ -409,4 +415,7 @@ def print_volume_table(res: dict, console) -> None:
     for name, f in res["per_component"].items():
         c.add_row(name, str(f["visible_frames"]), f"{100 * f['detected_when_visible']:.0f} %")
     console.print(c)
-    console.print(f"{1000 * res['inference_s_median']:.0f} ms per frame (median, estimator end to end)", highlight=False)
+    scales = ", ".join(f"{name} {res['cov_scale'][name]:g} (median NEES 5.35 at {v:.2f})"
+                       for name, v in res["cov_scale_for_median_nees"].items())
+    console.print(f"{1000 * res['inference_s_median']:.0f} ms per frame (median, estimator end to end); covariance "
+                  f"scale: {scales}", highlight=False)
