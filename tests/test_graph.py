@@ -187,7 +187,9 @@ def test_the_graphs_roles_are_the_real_time_processes(tmp_path):
     edited = load_graph(_graph_copy(tmp_path, two_flight_computers))
     assert "filter" in [p.name for p in processes(edited, typed)]
     for edit, needle in (
-        (lambda raw: raw["roles"].pop("recorder"), "exactly one recorder process"),
+        (lambda raw: (raw["roles"].pop("recorder"),  # and its node, which would name a role that is gone
+                      raw.update(nodes=[n for n in raw["nodes"] if n["role"] != "recorder"])),
+         "exactly one recorder process"),
         (lambda raw: raw["roles"]["instance"].update(count="scheduling.nothing"), "names no config value"),
         (lambda raw: raw["roles"]["plant"].update(runs="dance"), "runs 'dance'"),
         (lambda raw: raw["roles"]["plant"].update(colour="red"), "malformed entry"),

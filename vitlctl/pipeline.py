@@ -189,6 +189,21 @@ def stop_when(flight: Flight, control: FlightControl | None = None):
     return stop
 
 
+def flight_status(flight: Flight):
+    """What a progress display shows of a running flight, read only when it redraws: ``status() -> (end_s, phase,
+    fixes)``: the mission's end in flight time (later when the take-off waited for a fix, sooner after a failsafe's
+    landing) [s], its phase, and the fixes the filter has applied (``None``: an estimator that applies none)."""
+    mission = flight.mission
+    estimator = next((n for n in flight.nodes if n.name == "estimator" and hasattr(n, "summary")), None)
+
+    def status() -> tuple[float, str, int | None]:
+        s = estimator.summary() if estimator is not None else None
+        fixes = s.fixes_applied if isinstance(s, FilterSummary) else None
+        return mission.end_s + mission.t_offset, mission.phase, fixes
+
+    return status
+
+
 @dataclass
 class FlightResult:
     metrics: dict
@@ -242,8 +257,12 @@ def add_node_summaries(metrics: dict, summaries: dict[str, dict]) -> None:
 
 
 def run_flight(cfg: DictConfig, out_dir: Path, record: bool | None = None, extra_taps: tuple = (),
-               control: FlightControl | None = None) -> FlightResult:
-    """Validate, build, fly and evaluate; writes config.yaml, flight.mcap, metrics.json into ``out_dir``."""
+               control: FlightControl | None = None, progress=None) -> FlightResult:
+    """Validate, build, fly and evaluate; writes config.yaml, flight.mcap, metrics.json into ``out_dir``.
+
+    ``progress``: a display of the simulated flight (``vitlctl.console.FlightProgress``), fed from the stop
+    predicate's path (``flight_status``); a real-time flight's supervisor shows its own.
+    """
     from vitlctl.config.runtime import RealtimeRuntimeConfig
 
     typed: VitlConfig = validate(cfg)
@@ -259,7 +278,8 @@ def run_flight(cfg: DictConfig, out_dir: Path, record: bool | None = None, extra
     taps = [collector, *extra_taps]
     recorder = None
     if typed.run.record if record is None else record:
-        recorder = McapRecorder(out_dir / "flight.mcap", flight.graph.topics, viz_rate_hz=typed.run.viz_rate_hz)
+        recorder = McapRecorder(out_dir / "flight.mcap", flight.graph.topics, viz_rate_hz=typed.run.viz_rate_hz,
+                                fsync_s=typed.run.log_fsync_s)
         taps.append(recorder)
         for n in flight.nodes:
             if n.name == "recorder":  # the graph's recorder node watches this flight's writer
@@ -267,6 +287,8 @@ def run_flight(cfg: DictConfig, out_dir: Path, record: bool | None = None, extra
     wall0 = time.perf_counter()
     try:
         stop = stop_when(flight, control)
+        if progress is not None:
+            stop = progress.watch(stop, flight_status(flight))
         outcome = flight.runtime.run(flight.nodes, stop, taps)
     finally:
         counts = recorder.close() if recorder is not None else {}
@@ -282,6 +304,7 @@ def run_flight(cfg: DictConfig, out_dir: Path, record: bool | None = None, extra
     add_node_summaries(metrics, summaries)
     if recorder is not None and "recording" in metrics:
         metrics["recording"]["unrecorded"] = recorder.unrecorded
+        metrics["recording"]["fsyncs"] = recorder.fsyncs
     metrics["faults"] = flight.faults.summary()
     metrics.update(
         {
@@ -296,17 +319,44 @@ def run_flight(cfg: DictConfig, out_dir: Path, record: bool | None = None, extra
     return FlightResult(metrics, out_dir, counts, series)
 
 
-def read_segments(run_dir: Path, topics: list[str]) -> dict[str, dict[str, np.ndarray]]:
-    """A run's log: ``flight.mcap`` and the segments a restarted recorder wrote after it (``flight.1.mcap``, ...),
-    each read up to its last complete record (a killed recorder's file has no footer), joined per topic."""
-    from vitlctl.records import read_topics
-
+def segment_paths(run_dir: Path) -> list[Path]:
+    """A run's log files: ``flight.mcap`` and the segments a restarted recorder wrote after it (``flight.1.mcap``,
+    ...), those that exist."""
     paths = [run_dir / "flight.mcap"]
     k = 1
     while (run_dir / f"flight.{k}.mcap").is_file():
         paths.append(run_dir / f"flight.{k}.mcap")
         k += 1
-    parts = [read_topics(p, topics, recover=True) for p in paths if p.is_file()]
+    return [p for p in paths if p.is_file()]
+
+
+def read_segments_checked(run_dir: Path, topics: list[str]) -> tuple[dict[str, dict[str, np.ndarray]], list, list[str]]:
+    """``read_segments`` and each segment's ``LogHealth`` (chunks read and skipped, bytes salvaged, whether it was
+    finished); a segment that cannot be read at all is left out, its one line in ``errors``."""
+    from vitlctl.records import LogReadError, read_log_arrays
+
+    parts, health, errors = [], [], []
+    for p in segment_paths(Path(run_dir)):
+        try:
+            arrays, h = read_log_arrays(p, topics, recover=True)
+        except LogReadError as exc:
+            errors.append(str(exc))
+            continue
+        parts.append(arrays)
+        health.append(h)
+    return _join(parts), health, errors
+
+
+def read_segments(run_dir: Path, topics: list[str]) -> dict[str, dict[str, np.ndarray]]:
+    """A run's log: ``flight.mcap`` and the segments a restarted recorder wrote after it (``flight.1.mcap``, ...),
+    each read up to its last complete chunk (a killed recorder's file has no footer), every chunk's CRC checked
+    (a corrupt one is skipped and counted), joined per topic."""
+    from vitlctl.records import read_topics
+
+    return _join([read_topics(p, topics, recover=True) for p in segment_paths(Path(run_dir))])
+
+
+def _join(parts: list[dict]) -> dict[str, dict[str, np.ndarray]]:
     if len(parts) == 1:
         return parts[0]
     out: dict[str, dict[str, np.ndarray]] = {}
@@ -314,6 +364,9 @@ def read_segments(run_dir: Path, topics: list[str]) -> dict[str, dict[str, np.nd
         have = [part[name] for part in parts if name in part]
         out[name] = {f: np.concatenate([h[f] for h in have]) for f in have[0]}
     return out
+
+
+REALTIME_TOPICS = ["truth", "estimate", "desired", "command", "estimate_cov", "fix", "dkf"]
 
 
 def run_flight_realtime(typed: VitlConfig, out_dir: Path, kill_instance_at: tuple[int, float] | None = None,
@@ -326,7 +379,6 @@ def run_flight_realtime(typed: VitlConfig, out_dir: Path, kill_instance_at: tupl
     from rich.console import Console
 
     from vitlctl.graph import load_graph, processes
-    from vitlctl.records import read_topics
     from vitlctl.runtime.supervisor import Supervisor
     from vitlctl.runtime.wall import check_endpoints
 
@@ -336,12 +388,21 @@ def run_flight_realtime(typed: VitlConfig, out_dir: Path, kill_instance_at: tupl
     wall0 = time.perf_counter()
     info = Supervisor(typed, out_dir, console).run(kill_instance_at=kill_instance_at, taps=taps, control=control)
     wall = time.perf_counter() - wall0
-    topics = read_segments(out_dir, ["truth", "estimate", "desired", "command", "estimate_cov", "fix", "dkf"])
-    missing = [k for k in ("truth", "estimate", "desired", "command") if k not in topics]
-    if missing:
-        from vitlctl.records.mcap_log import RecordingError
+    metrics = realtime_metrics(typed, out_dir, info, wall)
+    (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    return FlightResult(metrics, out_dir, {})
 
-        raise RecordingError(f"{out_dir / 'flight.mcap'}: the real-time flight logged no {', '.join(missing)}")
+
+def realtime_metrics(typed: VitlConfig, out_dir: Path, info, wall_s: float) -> dict:
+    """A real-time flight's ``metrics.json`` from its log and the supervisor's result (``SupervisorResult``).
+
+    The log is read with recovery, every chunk checked (``log``: each segment's
+    health).  Whatever happened to it (a recorder killed at the stop, corrupt
+    chunks, no log at all) is a field, never an exception: ``recording`` says
+    what was lost (``ok`` false, ``detail``), and the figures are computed from
+    what was logged (``None`` where nothing was).
+    """
+    topics, health, errors = read_segments_checked(out_dir, REALTIME_TOPICS)
     runs = info.processes  # process name -> what it runs (graph roles)
     status = {name: info.status.get(name, {}) for name in runs}
     node_procs = [v for name, v in status.items() if runs[name] == "nodes"]
@@ -350,8 +411,27 @@ def run_flight_realtime(typed: VitlConfig, out_dir: Path, kill_instance_at: tupl
     metrics, evaluated_s, _ = evaluate_topics(topics, typed.runtime.dt_s, est)
     add_node_summaries(metrics, nodes)  # wherever the graph ran them
     rec = next((v for k, v in status.items() if runs[k] == "recorder"), {})
-    if "recorder" in rec:  # the recorder's node, in the status it sent as it closed the log
-        metrics["recording"] = {**rec["recorder"], "unrecorded": int(rec.get("unrecorded", 0))}
+    recording = dict(rec.get("recorder", {}))  # the recorder's node, in the last status it sent
+    recording.setdefault("ok", True)
+    recording.update({"unrecorded": int(rec.get("unrecorded", 0)), "dropped": int(rec.get("queue_dropped", 0)),
+                      "dropped_by_topic": dict(rec.get("queue_dropped_by_topic", {})),
+                      "fsyncs": int(rec.get("fsyncs", 0)), "killed": bool(info.recorder_killed)})
+    problems = []
+    if info.recorder_killed:
+        problems.append(next(e[2] for e in info.events if e[1] == "recorder_killed"))
+    problems += errors
+    problems += [h.line() for h in health if h.damaged]
+    missing = [k for k in ("truth", "estimate", "desired", "command") if k not in topics]
+    if missing:
+        where = out_dir / "flight.mcap"
+        problems.append(f"{where}: the real-time flight logged no {', '.join(missing)}")
+    if problems:
+        recording["ok"] = False
+        recording["detail"] = "; ".join(p for p in [recording.get("detail"), *problems] if p)
+    metrics["recording"] = recording
+    metrics["log"] = [h.as_json() for h in health]
+    by_process = {name: int(st.get("queue_dropped", 0)) for name, st in status.items()}  # what queue limits dropped
+    metrics["queues"] = {"dropped": sum(by_process.values()), "by_process": by_process}
     timing = {"deadline_misses_200hz": sum(int(st.get("deadline_misses_200hz", 0)) for st in node_procs)}
     if "fix" in topics:
         fx = topics["fix"]
@@ -366,19 +446,19 @@ def run_flight_realtime(typed: VitlConfig, out_dir: Path, kill_instance_at: tupl
     inst = {k: v for k, v in status.items() if runs[k] == "instance"}
     timing["dropped"] = int(sum(v.get("dropped", 0) for v in inst.values()))
     timing["no_fix"] = int(sum(v.get("no_fix", 0) for v in inst.values()))
-    ground = next(v for k, v in status.items() if runs[k] == "ground")
+    ground = next((v for k, v in status.items() if runs[k] == "ground"), {})
     timing["link_lost"] = int(ground.get("link_lost", 0))
     timing["frames_rendered"] = int(ground.get("rendered", 0))
     timing["frames_skipped"] = int(ground.get("skipped", 0))
     timing["grid_slots"] = int(ground.get("slots", 0))  # the grid's frames while the ground ran
     metrics["timing"] = timing
-    logged_s = float(topics["truth"]["t"][-1])
+    logged_s = float(topics["truth"]["t"][-1]) if "truth" in topics else 0.0
     flown_s = max([logged_s, *(float(st.get("t_s", 0.0)) for st in node_procs)])  # past the log, if it stopped short
     metrics.update({
         "duration_s": flown_s,
         "logged_s": logged_s,
-        "wall_s": wall,
-        "real_time_factor": flown_s / wall,
+        "wall_s": wall_s,
+        "real_time_factor": flown_s / wall_s if wall_s > 0 else float("inf"),
         "stop_reason": info.stop_reason,
         "evaluated_s": evaluated_s,
         "restarts": info.restarts,
@@ -388,5 +468,4 @@ def run_flight_realtime(typed: VitlConfig, out_dir: Path, kill_instance_at: tupl
         "faults": {"kind": typed.faults.kind, "at_s": typed.faults.at_s, "duration_s": typed.faults.duration_s,
                    "injected": [list(e) for e in info.events if e[1] == "fault_injected"]},
     })
-    (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
-    return FlightResult(metrics, out_dir, {})
+    return metrics

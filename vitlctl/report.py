@@ -20,7 +20,7 @@ import yaml  # noqa: E402
 from vitlctl.core import so3  # noqa: E402
 from vitlctl.evaluation import align, evaluate, nees_series  # noqa: E402
 from vitlctl.frames import camera_rotation_forward  # noqa: E402
-from vitlctl.records import read_topics  # noqa: E402
+from vitlctl.records import LogHealth, read_log_arrays  # noqa: E402
 
 COLORS = {"truth": "tab:blue", "estimate": "tab:red", "measurement": "black", "desired": "tab:green"}
 
@@ -32,7 +32,8 @@ class RunData:
     run_dir: Path
     config: dict
     topics: dict[str, dict[str, np.ndarray]]
-    recovered: bool
+    recovered: bool  # the log was unfinished (a killed flight): read up to its last complete chunk
+    health: LogHealth | None = None  # what reading the log found: chunks read and skipped, bytes salvaged
 
     @property
     def name(self) -> str:
@@ -44,7 +45,8 @@ class RunData:
 
 
 def load_run(run_dir: str | Path) -> RunData:
-    """Read a run folder; an unfinished MCAP (killed flight) is recovered up to its last chunk."""
+    """Read a run folder; an unfinished MCAP (killed flight) is recovered up to its last chunk, a corrupt chunk is
+    skipped and counted (``health``).  ``FileNotFoundError`` / ``ValueError``: one line naming the file."""
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
         raise FileNotFoundError(f"{run_dir}: not a run folder")
@@ -53,13 +55,8 @@ def load_run(run_dir: str | Path) -> RunData:
         raise FileNotFoundError(f"{run_dir}: no flight.mcap in the run folder")
     cfg_path = run_dir / "config.yaml"
     config = yaml.safe_load(cfg_path.read_text()) if cfg_path.is_file() else {}
-    try:
-        topics = read_topics(mcap)
-        recovered = False
-    except Exception:  # noqa: BLE001 - an unfinished file has no summary: read it record by record
-        topics = read_topics(mcap, recover=True)
-        recovered = True
-    return RunData(run_dir, config, topics, recovered)
+    topics, health = read_log_arrays(mcap, recover=True)  # one pass, finished or not
+    return RunData(run_dir, config, topics, not health.finished, health)
 
 
 def run_metrics(run: RunData) -> dict:
@@ -258,7 +255,8 @@ def make_report(run_dir: str | Path) -> dict:
     timing_files, timing = timing_figures(run, out)
     files += timing_files + consistency_figure(run, out)
     result = {"run": str(run.run_dir), "recovered": run.recovered, "metrics": metrics, "timing": timing,
-              "figures": [str(p) for p in files]}
+              "figures": [str(p) for p in files], "log": run.health.as_json() if run.health else None,
+              "log_damage": run.health.line() if run.health and run.health.damaged else None}
     (out / "report.json").write_text(json.dumps(result, indent=2))
     return result
 

@@ -5,6 +5,15 @@ every message is JSON (orjson: numpy arrays become nested lists; the type
 name travels with it so the receiver rebuilds the same frozen dataclass);
 an ``Image`` is three parts, ``[topic, header JSON, raw pixels]``, so frames
 are not inflated by JSON.  Every message carries its capture stamp ``t``.
+A ``Publisher`` puts a sequence frame after the topic (``#``, its random
+8-byte id, a u64 count per topic), so a ``Subscriber`` counts what the queue
+limits dropped on the way (the gaps: ``dropped``); frames without it still
+decode.
+
+Queue limits (ZeroMQ's high-water marks, in messages, per connection on each
+side) bound memory: ``DEFAULT_HWM`` for the 200 Hz topics (at most ~5 KB each:
+a few tens of MB a connection), ``IMAGE_HWM`` for rendered frames (~0.9 MB
+each) on the renderer's publisher and every subscriber of its frames.
 
 PUB/SUB: each process binds one PUB socket and subscribes to the topics it
 needs on the others.  Endpoints come from config, so ground and onboard can
@@ -19,6 +28,8 @@ from __future__ import annotations
 import dataclasses
 import heapq
 import math
+import os
+import struct
 import weakref
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,6 +42,10 @@ import zmq
 from vitlctl import messages
 
 _JSON = orjson.OPT_SERIALIZE_NUMPY
+DEFAULT_HWM = 4000  # messages a connection may queue on each side: ~5 s of a 200 Hz process (~800/s), ~2 MB
+IMAGE_HWM = 16  # rendered frames (~0.9 MB) a connection may queue on each side: ~2 s at 8.5 Hz, ~15 MB
+_SEQ = struct.Struct("<c8sQ")  # b"#", the publisher's id, the topic's message count
+_SEQ_MARK = b"#"  # never the first byte of the other frames: a type name starts with a letter, a header with {
 
 
 class TransportError(RuntimeError):
@@ -40,20 +55,36 @@ class TransportError(RuntimeError):
 # --------------------------------------------------------------------------- codec
 
 
-def encode(topic: str, msg: Any) -> list[bytes]:
-    """Frames for one message."""
+def encode(topic: str, msg: Any, seq: bytes | None = None) -> list[bytes]:
+    """Frames for one message; ``seq``: the sequence frame (``seq_frame``) that goes after the topic."""
     name = type(msg).__name__
+    head = [topic.encode()] if seq is None else [topic.encode(), seq]
     if name == "Image":
         header = {f.name: getattr(msg, f.name) for f in dataclasses.fields(msg) if f.name != "pixels"}
         header["shape"] = list(msg.pixels.shape)
         header["_type"] = name
-        return [topic.encode(), orjson.dumps(header, option=_JSON), np.ascontiguousarray(msg.pixels).tobytes()]
+        return [*head, orjson.dumps(header, option=_JSON), np.ascontiguousarray(msg.pixels).tobytes()]
     body = orjson.dumps(msg, option=_JSON)
-    return [topic.encode(), name.encode() + b"\0" + body]
+    return [*head, name.encode() + b"\0" + body]
+
+
+def seq_frame(publisher_id: bytes, n: int) -> bytes:
+    """The sequence frame of a publisher's ``n``-th message on a topic."""
+    return _SEQ.pack(_SEQ_MARK, publisher_id, n)
+
+
+def split_seq(frames: list) -> tuple[tuple[bytes, int] | None, list]:
+    """``((publisher id, count), frames without it)``, or ``(None, frames)`` for a message without one."""
+    if len(frames) >= 3 and len(frames[1]) == _SEQ.size and bytes(frames[1][:1]) == _SEQ_MARK:
+        _mark, pid, n = _SEQ.unpack(bytes(frames[1]))
+        return (pid, n), [frames[0], *frames[2:]]
+    return None, frames
 
 
 def decode(frames: list[bytes]) -> tuple[str, Any]:
-    """Rebuild ``(topic, message)``; raises ``TransportError`` on anything malformed."""
+    """Rebuild ``(topic, message)`` (with or without a sequence frame); raises ``TransportError`` on anything
+    malformed."""
+    frames = split_seq(frames)[1]
     try:
         topic = bytes(frames[0]).decode()
         if len(frames) == 3:
@@ -251,9 +282,15 @@ def secure(sock: zmq.Socket, endpoint: str, keys: CurveKeys | None, server: bool
 
 
 class Publisher:
-    """One bound PUB socket."""
+    """One bound PUB socket; each message carries this publisher's id and its count on its topic (``seq_frame``).
 
-    def __init__(self, ctx: zmq.Context, endpoint: str, keys: CurveKeys | None = None, hwm: int = 10000):
+    At its queue limit (``hwm`` messages per subscriber; ZeroMQ takes it when
+    the socket binds, so it is given here) ZeroMQ drops what this sends to that
+    subscriber; the subscriber counts the gap."""
+
+    def __init__(self, ctx: zmq.Context, endpoint: str, keys: CurveKeys | None = None, hwm: int = DEFAULT_HWM):
+        self.id = os.urandom(8)  # a restarted process is a new publisher: its counts start again
+        self._seq: dict[str, int] = {}
         self.sock = ctx.socket(zmq.PUB)
         self.sock.setsockopt(zmq.SNDHWM, hwm)
         self.sock.setsockopt(zmq.LINGER, 1000)
@@ -266,7 +303,9 @@ class Publisher:
         self.sent = 0
 
     def send(self, topic: str, msg: Any) -> None:
-        self.sock.send_multipart(encode(topic, msg), copy=False)
+        n = self._seq.get(topic, 0)
+        self._seq[topic] = n + 1
+        self.sock.send_multipart(encode(topic, msg, seq_frame(self.id, n)), copy=False)
         self.sent += 1
 
     def close(self) -> None:
@@ -274,11 +313,19 @@ class Publisher:
 
 
 class Subscriber:
-    """SUB socket connected to several publishers, for a set of topics (prefix match)."""
+    """SUB socket connected to several publishers, for a set of topics (prefix match).
+
+    ``dropped`` counts the messages the queue limits dropped between a
+    publisher and this socket (the gaps in each publisher's count on each
+    topic, from the first message it got of that topic: what was sent before
+    this subscriber joined is not a drop); ``dropped_by_topic`` says where.  A
+    ``conflate`` socket keeps only the latest message by design: nothing counted.
+    """
 
     def __init__(self, ctx: zmq.Context, endpoints: list[str], topics: list[str], keys: CurveKeys | None = None,
-                 conflate: bool = False, hwm: int = 10000):
+                 conflate: bool = False, hwm: int = DEFAULT_HWM):
         self.sock = ctx.socket(zmq.SUB)
+        self.conflate = conflate
         if conflate:
             self.sock.setsockopt(zmq.CONFLATE, 1)  # latest only: for frames a late consumer must not queue
         else:
@@ -290,13 +337,29 @@ class Subscriber:
             secure(self.sock, ep, keys, server=False)
             self.sock.connect(ep)
         self.malformed = 0
+        self.dropped = 0
+        self.dropped_by_topic: dict[str, int] = {}
+        self._last: dict[tuple[bytes, bytes], int] = {}  # (publisher id, topic) -> its last count seen
+
+    def _count(self, topic: bytes, seq: tuple[bytes, int]) -> None:
+        pid, n = seq
+        key = (pid, topic)
+        last = self._last.get(key)
+        self._last[key] = n
+        if last is not None and n > last + 1 and not self.conflate:
+            gap = n - last - 1
+            self.dropped += gap
+            name = topic.decode(errors="replace")
+            self.dropped_by_topic[name] = self.dropped_by_topic.get(name, 0) + gap
 
     def recv(self, timeout_ms: int | None = None) -> tuple[str, Any] | None:
         """Next message, or None on timeout; malformed messages are counted and skipped."""
         while True:
             if timeout_ms is not None and not self.sock.poll(timeout_ms):
                 return None
-            frames = self.sock.recv_multipart()
+            seq, frames = split_seq(self.sock.recv_multipart())
+            if seq is not None:
+                self._count(bytes(frames[0]), seq)
             try:
                 return decode(frames)
             except TransportError:
@@ -314,6 +377,55 @@ class Subscriber:
 
     def close(self) -> None:
         self.sock.close()
+
+
+class Subscribers:
+    """Several ``Subscriber`` sockets read as one, so each has its own queue limit (the renderer's frames a short
+    one, everything else a long one); ``malformed``, ``dropped`` and ``dropped_by_topic`` are their sums."""
+
+    def __init__(self, subs: list[Subscriber]):
+        self.subs = list(subs)
+        self._poller = zmq.Poller()
+        for sub in self.subs:
+            self._poller.register(sub.sock, zmq.POLLIN)
+        self._next = 0  # round robin: a busy socket does not starve the others
+
+    def recv(self, timeout_ms: int | None = None) -> tuple[str, Any] | None:
+        """Next message from any of them, or None on timeout."""
+        while True:
+            n = len(self.subs)
+            for i in range(n):
+                sub = self.subs[(self._next + i) % n]
+                m = sub.recv(timeout_ms=0)
+                if m is not None:
+                    self._next = (self._next + i + 1) % n
+                    return m
+            if timeout_ms == 0 or not self._poller.poll(timeout_ms):
+                return None
+            timeout_ms = 0 if timeout_ms is not None else None  # something is ready: take it, do not wait again
+
+    def drain(self) -> list[tuple[str, Any]]:
+        return [m for sub in self.subs for m in sub.drain()]
+
+    @property
+    def malformed(self) -> int:
+        return sum(sub.malformed for sub in self.subs)
+
+    @property
+    def dropped(self) -> int:
+        return sum(sub.dropped for sub in self.subs)
+
+    @property
+    def dropped_by_topic(self) -> dict[str, int]:
+        out: dict[str, int] = {}
+        for sub in self.subs:
+            for topic, n in sub.dropped_by_topic.items():
+                out[topic] = out.get(topic, 0) + n
+        return out
+
+    def close(self) -> None:
+        for sub in self.subs:
+            sub.close()
 
 
 # --------------------------------------------------------------------------- link emulation

@@ -28,6 +28,8 @@ def report(run_dirs: list[Path] = typer.Argument(..., help="One run folder, or s
     for r in results:
         tag = " (recovered from an unfinished log)" if r["recovered"] else ""
         print_table(r["metrics"], console, title=f"{r['run']}{tag}")
+        if r.get("log_damage"):  # corrupt chunks skipped (counted), the rest read
+            console.print(f"log: {r['log_damage']}", highlight=False, soft_wrap=True)  # one line, however long
         if r["timing"]:
             tm = r["timing"]
             console.print(

@@ -5,8 +5,12 @@ Foxglove's own schemas where a standard one exists), in a writer process.
 Each of our messages is one JSON message with a JSON schema on its topic;
 ``log_time`` is its arrival on the bus, and its capture stamp is the ``t``
 field inside, so delays are in the log.  Chunks are small (64 KiB) so a run
-killed mid-flight loses at most its last chunk; ``read_topics(...,
-recover=True)`` reads such a file up to the last complete record.
+killed mid-flight loses at most its last chunk; every ``run.log_fsync_s`` the
+writer also finishes its open chunk and fsyncs the file, so a power cut loses
+at most that much.  Reading (``vitlctl.records.reader``) checks each chunk's
+CRC: a corrupt chunk is skipped and counted, the others read;
+``read_topics(..., recover=True)`` reads an unfinished file up to its last
+complete chunk.
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ import re
 import resource
 import signal
 import struct
+import time
 from pathlib import Path
 from typing import Any
 
@@ -37,12 +42,9 @@ from foxglove.messages import (
     Timestamp,
     Vector3,
 )
-from mcap.exceptions import McapError
-from mcap.reader import make_reader
-from mcap.records import Channel, Message, Schema
-from mcap.stream_reader import StreamReader
 
 from vitlctl.core import so3
+from vitlctl.records.reader import LogHealth, read_log
 
 CHUNK_BYTES = 64 * 1024
 _NS = 1_000_000_000
@@ -103,14 +105,20 @@ class McapWriter:
     (``/tf``: ship -> body_truth / body_estimate) at ``viz_rate_hz``, so
     Foxglove's 3D panel shows the flight with no extension.
 
+    ``fsync_s`` > 0: ``tick()`` pushes the log to the disk that often (its open
+    chunk finished, the file fsynced; ``fsyncs`` counts them, and the one at close).
+
     When writing fails (a full disk, a file-size limit) ``failed`` says why;
     from then on messages are counted in ``unrecorded`` instead of written,
     and the file ends at its last complete chunk (``read_topics(...,
     recover=True)`` reads it).
     """
 
-    def __init__(self, path: str | Path, viz_rate_hz: float = 50.0):
+    def __init__(self, path: str | Path, viz_rate_hz: float = 50.0, fsync_s: float = 0.0):
         self.path = Path(path)
+        self.fsync_s = float(fsync_s)
+        self.fsyncs = 0  # times the log was pushed to the disk (periodic ones and the one at close)
+        self._next_sync = time.monotonic() + self.fsync_s
         self._failure = _WriteFailure()
         self._sdk_log = logging.getLogger("foxglove")
         self._sdk_log.addHandler(self._failure)
@@ -197,6 +205,35 @@ class McapWriter:
                          log_time=log_ns)
         self.counts["camera/compressed"] = self.counts.get("camera/compressed", 0) + 1
 
+    def tick(self, now: float | None = None) -> bool:
+        """Push the log to the disk if ``fsync_s`` has passed since the last time (``now``: ``time.monotonic()``);
+        whether it did.  Called from the writer's loop, as often as it likes."""
+        if self.fsync_s <= 0:
+            return False
+        now = time.monotonic() if now is None else now
+        if now < self._next_sync:
+            return False
+        self._next_sync = now + self.fsync_s
+        self.sync()
+        return True
+
+    @property
+    def next_sync_s(self) -> float | None:
+        """When (``time.monotonic()``) the next periodic sync is due; ``None``: only at close."""
+        return self._next_sync if self.fsync_s > 0 else None
+
+    def sync(self) -> None:
+        """Finish the open chunk (the SDK's ``flush``: it reaches the file as a complete, CRC-checked chunk) and
+        fsync the file: what was logged until now survives a power cut."""
+        if self._failure.detail is None:
+            try:
+                self._writer.flush()
+            except RuntimeError as exc:  # the SDK's error on a failed write
+                if self._failure.detail is None:
+                    self._failure.detail = str(exc)
+        fsync(self.path)
+        self.fsyncs += 1
+
     def close(self) -> None:
         extra = [self._tf_ch] if self._tf_ch else []
         if self._img_ch is not None:
@@ -211,6 +248,7 @@ class McapWriter:
         finally:
             self._sdk_log.removeHandler(self._failure)
         fsync(self.path)
+        self.fsyncs += 1
 
 
 def fsync(path: Path) -> None:
@@ -235,8 +273,8 @@ class McapWriterTap:
     JSON on their own topic.
     """
 
-    def __init__(self, path: str | Path, viz_rate_hz: float = 50.0, image_every: int = 5):
-        self.writer = McapWriter(path, viz_rate_hz)
+    def __init__(self, path: str | Path, viz_rate_hz: float = 50.0, image_every: int = 5, fsync_s: float = 0.0):
+        self.writer = McapWriter(path, viz_rate_hz, fsync_s)
         self.image_every = max(1, int(image_every))
         self._known: set[str] = set()
         self._images = 0
@@ -287,12 +325,13 @@ _FLUSH_FRAMES = 256  # header + payload frames per batch: small batches stay in 
 _MANY_AT = 256  # 200 Hz messages encoded together (one orjson call: a third of the cost of one call each)
 
 
-def _writer_main(path: str, viz_rate_hz: float, conn, flight_end) -> None:
-    """The writer process: apply batches until told to stop or until the flight's end of the pipe closes."""
+def _writer_main(path: str, viz_rate_hz: float, conn, flight_end, fsync_s: float = 0.0) -> None:
+    """The writer process: apply batches until told to stop or until the flight's end of the pipe closes; every
+    ``fsync_s`` the log is pushed to the disk, batches or none."""
     if flight_end is not None:
         flight_end.close()  # a forked child holds a copy: without closing it, EOF would never come
     try:
-        writer = McapWriter(path, viz_rate_hz)
+        writer = McapWriter(path, viz_rate_hz, fsync_s)
     except Exception as exc:  # noqa: BLE001 - reported to the flight as one line
         conn.send(("error", f"{path}: cannot open for writing ({exc})"))
         return
@@ -306,7 +345,11 @@ def _writer_main(path: str, viz_rate_hz: float, conn, flight_end) -> None:
             if not told and writer.failed is not None:  # once: the flight lands (the failsafe's `recording`)
                 told = True
                 conn.send(("failed", writer.failed, writer.size_bytes()))
+            writer.tick()
+            due = writer.next_sync_s
             try:
+                if due is not None and not conn.poll(max(0.0, due - time.monotonic())):
+                    continue  # nothing came before the next sync is due
                 buf = conn.recv_bytes()
             except (EOFError, OSError):
                 break  # the flight died: finish the file with what arrived
@@ -339,6 +382,7 @@ def _writer_main(path: str, viz_rate_hz: float, conn, flight_end) -> None:
         try:
             if not told and writer.failed is not None:
                 conn.send(("failed", writer.failed, writer.size_bytes()))
+            conn.send(("stats", {"fsyncs": writer.fsyncs}))
             conn.send(("counts", writer.counts, writer.unrecorded))
         except (BrokenPipeError, OSError):
             pass
@@ -359,14 +403,15 @@ class McapRecorder:
     """
 
     def __init__(self, path: str | Path, topic_types: dict[str, str] | None = None, viz_rate_hz: float = 50.0,
-                 image_every: int = 5):
+                 image_every: int = 5, fsync_s: float = 0.0):
         self.path = Path(path)
         self.image_every = max(1, int(image_every))
         self._images = 0
         ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context("spawn")
         self._conn, child = ctx.Pipe()
         forked = ctx.get_start_method() == "fork"
-        self._proc = ctx.Process(target=_writer_main, args=(str(self.path), viz_rate_hz, child, self._conn if forked else None),
+        self._proc = ctx.Process(target=_writer_main, args=(str(self.path), viz_rate_hz, child,
+                                                            self._conn if forked else None, fsync_s),
                                  daemon=True, name="vitlctl-mcap-writer")
         self._proc.start()
         child.close()
@@ -381,6 +426,7 @@ class McapRecorder:
         self.counts: dict[str, int] = {}
         self.failure: tuple[str, int] | None = None
         self.unrecorded = 0  # messages the writer could not write (a full disk), known once closed
+        self.fsyncs = 0  # how often the writer pushed the log to the disk, known once closed
         self._closed = False
 
     def poll(self) -> tuple[str, int] | None:
@@ -485,6 +531,9 @@ class McapRecorder:
                 if msg[0] == "failed":
                     self.failure = (msg[1], int(msg[2]))
                     continue
+                if msg[0] == "stats":
+                    self.fsyncs = int(msg[1]["fsyncs"])
+                    continue
                 counts, self.unrecorded = msg[1], int(msg[2])
                 break
         except EOFError:
@@ -495,59 +544,36 @@ class McapRecorder:
         return counts
 
 
-def _iter_messages(path: Path, topics: set[str] | None, recover: bool):
-    """(channel topic, log_time ns, payload) for every message, in file order."""
-    with open(path, "rb") as fh:
-        if not recover:
-            for _s, channel, message in make_reader(fh).iter_messages(log_time_order=False):
-                if channel.message_encoding == "json" and (topics is None or channel.topic in topics):
-                    yield channel.topic, message.log_time, message.data
-            return
-        # Record by record: a file cut off mid-chunk (killed writer) still yields
-        # every message of its complete chunks.
-        channels: dict[int, str] = {}
-        try:
-            for record in StreamReader(fh, skip_magic=False, emit_chunks=False).records:
-                if isinstance(record, Channel):
-                    if record.message_encoding == "json":
-                        channels[record.id] = record.topic
-                elif isinstance(record, Message):
-                    topic = channels.get(record.channel_id)
-                    if topic is not None and (topics is None or topic in topics):
-                        yield topic, record.log_time, record.data
-                elif isinstance(record, Schema):
-                    continue
-        except (McapError, EOFError, ValueError, OSError):
-            return
-
-
 def read_topics(path: str | Path, topics: list[str] | None = None, recover: bool = False) -> dict[str, dict[str, np.ndarray]]:
     """Arrays per topic: ``{topic: {field: array stacked over messages, "t_arrival": ...}}``.
 
-    ``recover=True`` reads a file that was never finished (the flight was
-    killed) up to its last complete record.
+    Every chunk's CRC is checked: a corrupt chunk is skipped and counted, the
+    others read (``read_log_arrays`` returns the counts too; damage is logged
+    as one warning).  ``recover=True`` reads a file that was never finished (the
+    flight was killed) up to its last complete chunk.
     """
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: no such MCAP file")
-    wanted = None if topics is None else {f"/{t}" for t in topics}
-    rows: dict[str, list[dict]] = {}
-    arrivals: dict[str, list[int]] = {}
-    for topic, log_ns, data in _iter_messages(path, wanted, recover):
-        name = topic.lstrip("/")
-        rows.setdefault(name, []).append(orjson.loads(data))
-        arrivals.setdefault(name, []).append(log_ns)
-    out = {}
-    for name, items in rows.items():
-        cols = {}
-        for key in items[0]:
-            vals = [it[key] for it in items]
-            if isinstance(vals[0], str):
-                cols[key] = np.asarray(vals, dtype=object)
-            elif any(v is None for v in vals):  # JSON has no NaN: orjson writes null
-                cols[key] = np.asarray([np.nan if v is None else v for v in vals], dtype=float)
-            else:
-                cols[key] = np.asarray(vals)
-        cols["t_arrival"] = np.asarray(arrivals[name]) / _NS
-        out[name] = cols
-    return out
+    return read_log_arrays(path, topics, recover)[0]
+
+
+def read_log_arrays(path: str | Path, topics: list[str] | None = None, recover: bool = False
+                    ) -> tuple[dict[str, dict[str, np.ndarray]], LogHealth]:
+    """``read_topics``'s arrays and the log's ``LogHealth`` (chunks read and skipped, messages skipped, bytes
+    salvaged)."""
+    log = read_log(path, topics, recover)
+    if log.health.damaged:
+        logging.getLogger(__name__).warning(log.health.line())
+    return {name: _columns(items, log.log_ns[name]) for name, items in log.rows.items()}, log.health
+
+
+def _columns(items: list[dict], log_ns: list[int]) -> dict[str, np.ndarray]:
+    cols = {}
+    for key in items[0]:
+        vals = [it[key] for it in items]
+        if isinstance(vals[0], str):
+            cols[key] = np.asarray(vals, dtype=object)
+        elif any(v is None for v in vals):  # JSON has no NaN: orjson writes null
+            cols[key] = np.asarray([np.nan if v is None else v for v in vals], dtype=float)
+        else:
+            cols[key] = np.asarray(vals)
+    cols["t_arrival"] = np.asarray(log_ns) / _NS
+    return cols

@@ -24,6 +24,23 @@ from vitlctl.runtime.wall import (
 )
 
 
+def _child_setup_hwm(spec: ProcessSpec, hwm: int):
+    """``_child_setup`` with this process's publisher bound at a queue limit of ``hwm`` messages per subscriber
+    (ZeroMQ takes a socket's limit when it binds: it cannot be lowered afterwards)."""
+    import signal
+
+    from vitlctl.runtime.wall import SUPERVISOR, _keys, _set_priority
+    from vitlctl.transport import AuthContext, Publisher, Subscriber
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _set_priority(spec)
+    ctx = AuthContext()
+    keys = _keys(spec.config.runtime, spec.name, spec.endpoints)
+    pub = Publisher(ctx, spec.endpoints[spec.name], keys, hwm=hwm)
+    control = Subscriber(ctx, [spec.endpoints[SUPERVISOR]], ["control"], keys)
+    return ctx, pub, control, keys
+
+
 def _role_nodes(spec: ProcessSpec):
     """This process's nodes (its role's in the graph) and a subscriber group per set of other processes, for
     exactly the topics its nodes read that other roles write."""
@@ -207,6 +224,7 @@ def run_nodes(spec: ProcessSpec) -> None:
                 vals.update({"fixes": int(d.size), "delay_mean_s": float(d.mean()),
                              "delay_p50_s": float(np.percentile(d, 50)), "delay_p95_s": float(np.percentile(d, 95))})
             vals["t_s"] = now  # flight time of this status: how long it flew, even where the log stopped short
+            vals["queue_dropped"] = sum(sub.dropped for _topics, sub in subs)  # the queue limits' drops, counted
             if mission is not None:
                 vals["phase"] = mission.phase
             vals.update(_summaries(nodes))
@@ -235,10 +253,10 @@ def run_ground(spec: ProcessSpec) -> None:
     from vitlctl.nodes.estimators import marker_to_body_in_ship
     from vitlctl.scene.camera import Camera
     from vitlctl.seeding import component_rng
-    from vitlctl.transport import LinkEmulator, LinkModel, Subscriber
+    from vitlctl.transport import IMAGE_HWM, LinkEmulator, LinkModel, Subscriber
     from vitlctl.vehicle import Quadrotor
 
-    ctx, pub, control, keys = _child_setup(spec)
+    ctx, pub, control, keys = _child_setup_hwm(spec, IMAGE_HWM)  # frames of ~0.9 MB: seconds of them, not GB
     cfg = spec.config
     rt = cfg.runtime
     vehicle = Quadrotor(cfg.vehicle)
@@ -299,7 +317,8 @@ def run_ground(spec: ProcessSpec) -> None:
             _status(pub, clock, spec.name, {"rendered": rendered, "skipped": skipped, "slots": sched.next_frame,
                                             "link_queue": link.depth,
                                            "link_lost": link.lost,
-                                           "render_ms": float(rs.mean() * 1e3)})
+                                           "render_ms": float(rs.mean() * 1e3),
+                                            "queue_dropped": mocap.dropped})
             if _stop_requested(control):
                 break
         nxt = [sched.grid_time(sched.next_frame), next_status]
@@ -311,7 +330,7 @@ def run_ground(spec: ProcessSpec) -> None:
 
 def run_instance(spec: ProcessSpec) -> None:
     """One estimator instance: take a frame, estimate, publish the fix; frames that came while busy are dropped."""
-    from vitlctl.transport import Subscriber
+    from vitlctl.transport import IMAGE_HWM, Subscriber
 
     ctx, pub, control, keys = _child_setup(spec)
     cfg = spec.config
@@ -321,7 +340,7 @@ def run_instance(spec: ProcessSpec) -> None:
     plan = instance_faults(cfg, k)
     _freeze_garbage()
     grounds = [spec.endpoints[p.name] for p in spec.procs if p.role.runs == "ground"]
-    images = Subscriber(ctx, grounds, [f"image.{k}"], keys)
+    images = Subscriber(ctx, grounds, [f"image.{k}"], keys, hwm=IMAGE_HWM)
     clock = _Clock(spec.t0) if spec.t0 > 0 else _Clock(_wait_for_start(pub, control, spec.name))
     done = dropped = nofix = 0
     service: list[float] = []
@@ -345,7 +364,8 @@ def run_instance(spec: ProcessSpec) -> None:
             next_status = now + 1.0 / rt.status_rate_hz
             sv = np.asarray(service[-20:]) if service else np.zeros(1)
             _status(pub, clock, spec.name, {"fixes": done, "dropped": dropped, "no_fix": nofix,
-                                                  "service_ms": float(sv.mean() * 1e3)})
+                                                  "service_ms": float(sv.mean() * 1e3),
+                                                  "queue_dropped": images.dropped})
             if _stop_requested(control):
                 break
     ctx.destroy(linger=200)
@@ -398,20 +418,37 @@ def make_instance_estimator(cfg, instance: int):
     return estimate
 
 
+def recorder_subscribers(ctx, spec: ProcessSpec, keys):
+    """The recorder's subscriptions to every other process: the renderers' (frames of ~0.9 MB) with a queue of
+    ``IMAGE_HWM`` messages, the others' with ``DEFAULT_HWM``, so a recorder that falls behind holds tens of MB, not
+    gigabytes; what the limits drop is counted (``dropped``)."""
+    from vitlctl.transport import DEFAULT_HWM, IMAGE_HWM, Subscriber, Subscribers
+
+    grounds = {p.name for p in spec.procs if p.role.runs == "ground"}
+    eps = {name: ep for name, ep in spec.endpoints.items() if name != spec.name}
+    frames = [ep for name, ep in eps.items() if name in grounds]
+    rest = [ep for name, ep in eps.items() if name not in grounds]
+    subs = [Subscriber(ctx, rest, [""], keys, hwm=DEFAULT_HWM)]
+    if frames:
+        subs.append(Subscriber(ctx, frames, [""], keys, hwm=IMAGE_HWM))
+    return Subscribers(subs)
+
+
 def run_recorder(spec: ProcessSpec) -> None:
     """Subscribes to every process and logs every message with its arrival time; runs the graph's recorder node
-    over its writer (``/recording``: the log cannot be written, so the failsafe lands; the ``disk_full`` fault)."""
+    over its writer (``/recording``: the log cannot be written, so the failsafe lands; the ``disk_full`` fault).
+    Every ``run.log_fsync_s`` the log is pushed to the disk; its status (at the status rate, and a last one,
+    ``final``, once the log is closed) has the node's summary and the messages the queue limits dropped before they
+    reached it (``queue_dropped``, ``queue_dropped_by_topic``)."""
     from vitlctl.graph import build_nodes, make_faults, role_nodes
     from vitlctl.nodes.recorder import WriterSource
     from vitlctl.records.mcap_log import McapWriterTap
-    from vitlctl.transport import Subscriber
 
     ctx, pub, control, keys = _child_setup(spec)
     cfg = spec.config
-    eps = [ep for name, ep in spec.endpoints.items() if name != spec.name]
-    sub = Subscriber(ctx, eps, [""], keys, hwm=200000)
+    sub = recorder_subscribers(ctx, spec, keys)
     name = "flight.mcap" if spec.segment == 0 else f"flight.{spec.segment}.mcap"  # a restarted recorder: a new segment
-    tap = McapWriterTap(Path(spec.run_dir) / name, viz_rate_hz=cfg.run.viz_rate_hz)
+    tap = McapWriterTap(Path(spec.run_dir) / name, viz_rate_hz=cfg.run.viz_rate_hz, fsync_s=cfg.run.log_fsync_s)
     _v, _t, built = build_nodes(cfg, spec.graph, cfg.runtime.dt_s, role_nodes(spec.graph, spec.process.role.name),
                                 faults=make_faults(cfg, emulate_processes=False))
     nodes = list(built.values())  # the recorder node (a graph may give the role none)
@@ -427,7 +464,15 @@ def run_recorder(spec: ProcessSpec) -> None:
             pub.send(topic, msg)
             tap(topic, msg, clock.now())
 
+    def status(final: bool) -> None:
+        _status(pub, clock, spec.name, {**_summaries(nodes), "unrecorded": tap.writer.unrecorded,
+                                        "messages": int(sum(tap.writer.counts.values())),
+                                        "queue_dropped": sub.dropped, "queue_dropped_by_topic": sub.dropped_by_topic,
+                                        "fsyncs": tap.writer.fsyncs,
+                                        "final": final})
+
     next_tick = {id(n): 0.0 for n in nodes}
+    next_status = 0.0
     try:
         while True:
             m = sub.recv(timeout_ms=20)
@@ -436,6 +481,10 @@ def run_recorder(spec: ProcessSpec) -> None:
                 if now >= next_tick[id(n)]:
                     next_tick[id(n)] = now + n.period_s
                     n.tick(now, _Bus)
+            tap.writer.tick()
+            if now >= next_status:  # what it has logged and dropped so far, should it be killed before its last
+                next_status = now + 1.0 / cfg.runtime.status_rate_hz
+                status(final=False)
             if m is None:
                 continue
             topic, msg = m
@@ -447,7 +496,6 @@ def run_recorder(spec: ProcessSpec) -> None:
                 break
             tap(topic, msg, clock.now())
     finally:
-        counts = tap.close()
-        _status(pub, clock, spec.name, {**_summaries(nodes), "unrecorded": tap.writer.unrecorded,
-                                        "messages": int(sum(counts.values()))})
+        tap.close()
+        status(final=True)
         ctx.destroy(linger=200)

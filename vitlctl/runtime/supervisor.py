@@ -19,6 +19,9 @@ from typing import Any
 from vitlctl.config.runtime import RealtimeRuntimeConfig
 from vitlctl.runtime.wall import SUPERVISOR, ProcessSpec, _Clock, _keys, endpoints
 
+WORKER_STOP_TIMEOUT_S = 10.0  # how long the processes other than the recorder get to stop before SIGKILL
+RECORDER_STOP_TIMEOUT_S = 30.0  # how long the recorder gets to log what is queued and close its log before SIGKILL
+
 
 def _exit_on_term(signum, frame):
     raise SystemExit(0)  # unwinds: the recorder's finally still finishes the MCAP file
@@ -59,6 +62,7 @@ class SupervisorResult:
     events: list[tuple[float, str, str]]  # (t, kind, detail) of the supervisor's own events (restarts)
     status: dict[str, dict]  # each process's last status values (its nodes' summaries as JSON)
     processes: dict[str, str]  # process name -> what it ran (its role's ``runs``), in graph order
+    recorder_killed: bool = False  # the recorder did not close its log within RECORDER_STOP_TIMEOUT_S: SIGKILLed
 
 
 @dataclass
@@ -73,10 +77,10 @@ class Supervised:
 class _TapFeed:
     """A thread that subscribes to the processes and hands every message to taps (the GUI's buffer)."""
 
-    def __init__(self, ctx, eps: list[str], keys, clock: _Clock, taps):
+    def __init__(self, ctx, eps: list[str], keys, clock: _Clock, taps, frame_eps: tuple[str, ...] = ()):
         import threading
 
-        self._args = (ctx, eps, keys)
+        self._args = (ctx, eps, keys, frame_eps)  # frame_eps: the renderers', whose ~0.9 MB frames get a short queue
         self.clock = clock
         self.taps = tuple(taps)
         self.delivered = 0
@@ -86,10 +90,13 @@ class _TapFeed:
         self._thread.start()
 
     def _run(self) -> None:
-        from vitlctl.transport import Subscriber
+        from vitlctl.transport import DEFAULT_HWM, IMAGE_HWM, Subscriber, Subscribers
 
-        ctx, eps, keys = self._args
-        sub = Subscriber(ctx, eps, [""], keys, hwm=20000)
+        ctx, eps, keys, frame_eps = self._args
+        rest = [ep for ep in eps if ep not in frame_eps]
+        sub = Subscribers([Subscriber(ctx, rest, [""], keys, hwm=DEFAULT_HWM)]
+                          + ([Subscriber(ctx, list(frame_eps), [""], keys, hwm=IMAGE_HWM)] if frame_eps else []))
+        self.sub = sub
         try:
             while not self._stop.is_set():
                 m = sub.recv(timeout_ms=100)
@@ -184,8 +191,9 @@ class Supervisor:
         for s in self.children.values():
             s.spec.t0 = t0  # a restarted instance joins the running clock
         clock = _Clock(t0)
+        grounds = tuple(self.eps[p.name] for p in self.procs if p.role.runs == "ground")
         feed = _TapFeed(ctx, [ep for n, ep in self.eps.items() if n != recorder], keys,
-                        clock, taps) if taps else None
+                        clock, taps, frame_eps=grounds) if taps else None
         reason = "max_duration"
         live = None
         if self.rt.show_status and self.console is not None:
@@ -275,21 +283,22 @@ class Supervisor:
                 live.update(self._table(clock))
                 live.stop()
                 self.console.print()
-            self._shutdown(ctl, clock)
+            recorder_killed = self._shutdown(ctl, clock)
             # each process's last status, sent as it stopped (the recorder's last of all, as it closed its log)
             until = time.monotonic() + 0.5
             while True:
                 for topic, msg in status.drain():
                     if topic.startswith("status.") and msg.t >= 0:
                         self.status[msg.role] = msg.values
-                if self.recorder in self.status or time.monotonic() > until:
+                if (recorder_killed or self.status.get(self.recorder, {}).get("final")
+                        or time.monotonic() > until):
                     break
                 time.sleep(0.02)
             if feed is not None:
                 feed.stop()
             ctx.destroy(linger=0)
         return SupervisorResult(reason, {n: s.restarts for n, s in self.children.items() if s.restarts}, self.events,
-                                self.status, {p.name: p.role.runs for p in self.procs})
+                                self.status, {p.name: p.role.runs for p in self.procs}, recorder_killed)
 
     def _event(self, ctl, now: float, kind: str, detail: str) -> None:
         """A supervisor's event: in the result, on the console's log and in the flight's log."""
@@ -346,11 +355,14 @@ class Supervisor:
             time.sleep(0.02)
         return t0
 
-    def _shutdown(self, ctl, clock: _Clock) -> None:
+    def _shutdown(self, ctl, clock: _Clock) -> bool:
+        """Stop the workers, then the recorder (it logs what is queued and closes the log); SIGKILL whatever has
+        not stopped in time.  Returns whether the recorder had to be killed (its log then has no footer: it is read
+        up to its last complete chunk, and the kill is an event of the run)."""
         from vitlctl.messages import Event
 
         workers = [s for n, s in self.children.items() if n != self.recorder]
-        deadline = time.monotonic() + 10.0
+        deadline = time.monotonic() + WORKER_STOP_TIMEOUT_S
         while any(s.proc.is_alive() for s in workers) and time.monotonic() < deadline:
             ctl.send("control", Event(clock.now(), "stop", "supervisor"))
             time.sleep(0.1)
@@ -359,13 +371,20 @@ class Supervisor:
                 s.proc.kill()
             s.proc.join(timeout=5)
         rec = self.children[self.recorder]
-        deadline = time.monotonic() + 30.0
+        deadline = time.monotonic() + RECORDER_STOP_TIMEOUT_S
         while rec.proc.is_alive() and time.monotonic() < deadline:
             ctl.send("control", Event(clock.now(), "stop_recorder", "supervisor"))
             rec.proc.join(timeout=0.2)
-        if rec.proc.is_alive():
-            rec.proc.kill()
-            rec.proc.join(timeout=5)
+        if not rec.proc.is_alive():
+            return False
+        rec.proc.kill()
+        rec.proc.join(timeout=5)
+        detail = (f"{rec.name} had not closed its log {RECORDER_STOP_TIMEOUT_S:g} s after the stop: killed (SIGKILL); "
+                  f"its log is read up to its last complete chunk")
+        self.events.append((clock.now(), "recorder_killed", detail))  # nobody is left to log it: metrics.json has it
+        if self.console is not None:
+            self.console.print(f"t = {clock.now():7.2f} s  recorder_killed: {detail}", highlight=False)
+        return True
 
     def _table(self, clock: _Clock):
         from rich.table import Table
