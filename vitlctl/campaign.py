@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 import multiprocessing as mp
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -187,15 +187,16 @@ def fly_scenario(name: str, seed: int, base: list[str], out_dir: str, runtime: s
 def run_campaign(scenarios: list[str], seeds: list[int], base: list[str], out_dir: Path, workers: int = 2,
                  realtime: list[str] = (), progress=None) -> list[dict]:
     """Every (scenario, seed) in simulated time (those that exist there), plus ``realtime`` scenarios once in
-    real time (seed 0, one at a time: each takes the machine's cores); rows in that order."""
+    real time (seed 0, one at a time: each takes the machine's cores); rows in that order.  ``progress(row)`` as
+    each flight ends (in the order they end)."""
     jobs = [(n, s, "sim") for n in scenarios if n not in REALTIME_ONLY for s in seeds]
     rows: list[dict] = []
     with ProcessPoolExecutor(max_workers=max(1, workers), mp_context=mp.get_context("spawn")) as pool:
         futs = [pool.submit(fly_scenario, n, s, base, str(out_dir), rt) for n, s, rt in jobs]
-        for f in futs:
-            rows.append(f.result())
-            if progress is not None:
-                progress(rows[-1])
+        if progress is not None:
+            for f in as_completed(futs):
+                progress(f.result())
+        rows = [f.result() for f in futs]
     for n in realtime:
         rows.append(fly_scenario(n, seeds[0], base, str(out_dir), "realtime"))
         if progress is not None:

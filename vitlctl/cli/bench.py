@@ -14,7 +14,7 @@ import typer
 from rich.table import Table
 
 from vitlctl.cli.common import split_args, validated
-from vitlctl.console import console, fail
+from vitlctl.console import ProgressLog, console, fail, real_time_factor
 
 
 def bench_loop(
@@ -39,14 +39,21 @@ def bench_loop(
     rest = [o for o in overrides if not o.startswith("+mission=")]
     warm, _ = validated(["+mission=hover", "mission.hover_s=0.5", *rest])
     results = {}
-    with tempfile.TemporaryDirectory() as tmp, console.status("warming up (compiling the core)..."):
+    repeats = max(1, repeats)
+    # flights done on the bar (never a display inside a timed flight: it would be part of what is timed)
+    with tempfile.TemporaryDirectory() as tmp, ProgressLog("bench loop", 1 + 2 * repeats) as prog:
+        prog.update(0, "warming up (compiling the core) ...")
         run_flight(warm, Path(tmp) / "warmup")
+        prog.note(1, "warmed up (the core compiled)")
         for record in (False, True):
             best = None
-            for i in range(max(1, repeats)):
+            for i in range(repeats):
                 m = run_flight(cfg, Path(tmp) / f"bench-{record}-{i}", record=record).metrics
                 if best is None or m["wall_s"] < best["wall_s"]:
                     best = m
+                prog.note(2 + i + (repeats if record else 0), f"{'with' if record else 'without'} the MCAP log, "
+                          f"flight {i + 1}/{repeats}: {m['wall_s']:.2f} s, {real_time_factor(m['real_time_factor'])} "
+                          "real time")
             results[record] = best
     loop, logged = results[False], results[True]
     out = {
@@ -61,9 +68,9 @@ def bench_loop(
     for col in ("variant", "sim_s", "wall_s", "real-time factor"):
         table.add_column(col, justify="right")
     table.add_row("flight stack, one core", f"{loop['duration_s']:.1f}", f"{loop['wall_s']:.2f}",
-                  f"{loop['real_time_factor']:.1f}x")
+                  real_time_factor(loop["real_time_factor"]))
     table.add_row("+ MCAP log of every topic", f"{logged['duration_s']:.1f}", f"{logged['wall_s']:.2f}",
-                  f"{logged['real_time_factor']:.1f}x")
+                  real_time_factor(logged["real_time_factor"]))
     console.print(table)
     if json_path is not None:
         json_path.parent.mkdir(parents=True, exist_ok=True)
@@ -102,8 +109,6 @@ def bench_accuracy_cmd(
     """
     from datetime import datetime
 
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
-
     from vitlctl.accuracy import print_summary, run_seeds, summarise
 
     if seeds < 1:
@@ -117,15 +122,9 @@ def bench_accuracy_cmd(
         overrides = ["+mission=outback", *overrides]
     validated(overrides)
     seed_list = list(range(first_seed, first_seed + seeds))
-    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
-                  console=console) as prog:
-        task = prog.add_task("bench accuracy", total=len(seed_list))
-
+    with ProgressLog("bench accuracy", len(seed_list)) as prog:  # flights done; a log: a line per flight
         def progress(done, total, row):
-            line = f"seed {row['seed']}: {row['stop_reason']}, est {row['est_pos_m'] or float('nan'):.3f} m"
-            prog.update(task, completed=done, description=line)
-            if not console.is_terminal:  # a log: one line per flight instead of a live bar
-                console.print(f"[{done}/{total}] {line}", highlight=False)
+            prog.note(done, f"seed {row['seed']}: {row['stop_reason']}, est {row['est_pos_m'] or float('nan'):.3f} m")
 
         rows, series = run_seeds(overrides, seed_list, jobs=jobs, progress=progress)
     summary = summarise(rows, series)
@@ -172,8 +171,6 @@ def bench_inference_cmd(
     """
     from datetime import datetime
 
-    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
-
     from vitlctl.runtime.bench import bench_inference
 
     counts = _parse_instances(instances)
@@ -186,15 +183,14 @@ def bench_inference_cmd(
     run_dir = Path("runs") / "bench" / f"inference-{datetime.now():%Y-%m-%d-%H-%M-%S}"
     run_dir.mkdir(parents=True, exist_ok=True)
     total = len(counts) * 2
-    with Progress(TextColumn("{task.description}"), BarColumn(), TimeRemainingColumn(), console=console) as prog:
-        task = prog.add_task("inference bench", total=total)
+    # configurations done (fractions of each); a log: a line every LOG_EVERY_S (the bench's loop calls this often)
+    with ProgressLog("bench inference", total, count=False) as prog:
         done_cfgs = {}
 
-        def progress(n, with_fc, frac):
-            key = (n, with_fc)
-            done_cfgs[key] = frac
-            prog.update(task, completed=sum(done_cfgs.values()),
-                        description=f"{n} instance{'s' if n > 1 else ''} {'with' if with_fc else 'without'} FC")
+        def progress(n, with_fc, frac, fixes):
+            done_cfgs[(n, with_fc)] = frac
+            prog.update(sum(done_cfgs.values()), f"{n} instance{'s' if n > 1 else ''} "
+                                                 f"{'with' if with_fc else 'without'} FC: {fixes} fixes")
 
         result = bench_inference(typed, counts, duration, run_dir, progress=progress)
     result["perception"] = type(typed.perception).__name__

@@ -11,7 +11,7 @@ from rich.console import Console
 from rich.table import Table
 
 from vitlctl.cli.common import split_args, validated
-from vitlctl.console import console, fail
+from vitlctl.console import ProgressLog, console, fail
 
 
 def campaign_faults(
@@ -51,13 +51,11 @@ def campaign_faults(
     total = len([n for n in names if n not in REALTIME_ONLY]) * seeds + len(rt_names)
     done = [0]
     t0 = time.perf_counter()
-    with console.status(f"flying {total} fault scenarios...") as status:
+    with ProgressLog("campaign faults", total) as prog:  # flights done; a log: a line per flight
         def progress(row):
             done[0] += 1
-            status.update(f"flying fault scenarios: {done[0]}/{total} done ({row['scenario']} seed {row['seed']}: "
-                          f"{'ok' if row['ok'] else 'FAILED'})")
-            if not console.is_terminal:
-                console.print(f"{done[0]}/{total} {row['scenario']} seed {row['seed']}: {row['stop_reason']}")
+            prog.note(done[0], f"{row['scenario']} ({row['runtime']}) seed {row['seed']}: {row['stop_reason']}, "
+                               f"{'ok' if row['ok'] else 'FAILED'}")
 
         rows = run_campaign(names, list(range(seeds)), base, out_dir, workers=workers, realtime=rt_names,
                             progress=progress)

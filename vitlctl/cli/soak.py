@@ -9,7 +9,7 @@ import typer
 from rich.table import Table
 
 from vitlctl.cli.common import split_args, validated
-from vitlctl.console import console
+from vitlctl.console import ProgressLog, console
 
 
 def soak(
@@ -24,8 +24,6 @@ def soak(
     """
     from datetime import datetime
 
-    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
-
     from vitlctl.runtime.bench import soak as run_soak
 
     overrides, _ = split_args(list(ctx.args))
@@ -34,15 +32,19 @@ def soak(
     cfg, typed = validated(overrides)
     run_dir = Path("runs") / "soak" / f"{datetime.now():%Y-%m-%d-%H-%M-%S}"
     run_dir.mkdir(parents=True, exist_ok=True)
-    with Progress(TextColumn("{task.description}"), BarColumn(), TimeRemainingColumn(), console=console) as prog:
-        task = prog.add_task("soak", total=1.0)
+    # the run's fraction; each closed window on the bar and as a log line, else a log line every LOG_EVERY_S
+    with ProgressLog("soak", 1.0, count=False) as prog:
+        last = ["first window open"]
 
         def progress(frac, w):
-            prog.update(task, completed=frac, description=(
-                f"soak: {w['frequency_hz']:.2f} Hz, delay {w['delay_mean_s']:.3f} s, "
-                f"{sum(v for v in w['rss_mb'].values() if v == v):.0f} MB"))
+            last[0] = (f"last window {w['frequency_hz']:.2f} Hz, delay {w['delay_mean_s']:.3f} s, "
+                       f"{w['dropped_total']} dropped, {sum(v for v in w['rss_mb'].values() if v == v):.0f} MB")
+            prog.note(frac, f"t = {w['t_end_s']:.0f}/{duration:g} s  {last[0]}")
 
-        result = run_soak(typed, duration, window, run_dir, progress=progress)
+        def tick(frac, fixes):
+            prog.update(frac, f"t = {frac * duration:.0f}/{duration:g} s  {last[0]}; {fixes} fixes since")
+
+        result = run_soak(typed, duration, window, run_dir, progress=progress, tick=tick)
     table = Table(title=f"soak: commanded {result['commanded_rate_hz']:g} Hz from {result['instances']} instances")
     for col in ("t [s]", "rate Hz", "delay s", "p95 s", "dropped", "memory MB"):
         table.add_column(col, justify="right")

@@ -12,6 +12,7 @@ from pathlib import Path
 import typer
 from rich.console import Console
 
+from vitlctl.console import ProgressLog
 from vitlctl.console import fail as _fail
 
 console = Console()
@@ -163,8 +164,6 @@ def eval_perception_cmd(
                                            "perception=tnnmo's checkpoint_splats, or --checkpoint when that is given)."),
 ):
     """Pose error (m, % of range, deg), correct-fix rate, gross errors and NEES on renders the model never saw."""
-    from rich.progress import Progress
-
     from vitlctl.config.perception import TnnmoPerceptionConfig
     from vitlctl.perception.data import CALIBRATION_SEED, EVAL_SEED
     from vitlctl.perception.estimator import TnnmoEstimator
@@ -188,9 +187,8 @@ def eval_perception_cmd(
         est = TnnmoEstimator(checkpoint, threads=threads, cov_scale=scale)
     except (FileNotFoundError, ConfigError) as exc:
         _fail(str(exc))
-    with Progress(console=console, transient=True) as bar:
-        task = bar.add_task("evaluating", total=n)
-        res = evaluate(est, n=n, seed=seed, progress=lambda i, _n: bar.update(task, completed=i))
+    with ProgressLog("eval perception", n, console, transient=True) as bar:  # frames done; a log: every 10 s
+        res = evaluate(est, n=n, seed=seed, progress=lambda i, _n: bar.update(i, "frames evaluated"))
     print_table(res, console)
     json_path.parent.mkdir(parents=True, exist_ok=True)
     json_path.write_text(json.dumps(res, indent=2))
@@ -200,8 +198,6 @@ def eval_perception_cmd(
 def _eval_volume(n: int, seed: int, checkpoint, checkpoint_splats, renderers: str, outside: int, threads: int,
                  scale: float, json_path: Path) -> None:
     """``eval perception --volume``: every renderer's frames through the checkpoint a flight would use for it."""
-    from rich.progress import Progress
-
     from vitlctl.config import ConfigError
     from vitlctl.config.perception import TnnmoPerceptionConfig
     from vitlctl.perception.data import RENDERERS, make_renderer
@@ -224,10 +220,9 @@ def _eval_volume(n: int, seed: int, checkpoint, checkpoint_splats, renderers: st
             estimators[name] = (est, make_renderer(name))
     except (FileNotFoundError, ConfigError) as exc:
         _fail(str(exc))
-    with Progress(console=console, transient=True) as bar:
-        task = bar.add_task("evaluating", total=len(names) * (n + outside))
+    with ProgressLog("eval perception", len(names) * (n + outside), console, transient=True) as bar:
         res = evaluate_volume(estimators, n=n, seed=seed, n_outside=outside,
-                              progress=lambda i, _n: bar.update(task, completed=i))
+                              progress=lambda i, _n: bar.update(i, "frames evaluated"))
     print_volume_table(res, console)
     json_path.parent.mkdir(parents=True, exist_ok=True)
     json_path.write_text(json.dumps(res, indent=2))

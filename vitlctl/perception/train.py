@@ -464,12 +464,13 @@ def train(cfg: TrainConfig | None, run_dir: Path, resume: Path | None = None, ca
         last_row = row
         return row
 
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+    from vitlctl.console import LOG_EVERY_S, ProgressLog
 
-    columns = [TextColumn("[bold]train"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), TimeRemainingColumn(),
-               TextColumn("{task.fields[info]}")]
-    with Progress(*columns, disable=not progress, transient=False) as bar:
-        task = bar.add_task("train", total=cfg.steps, completed=step, info="")
+    # a bar on a terminal; in a log one line every 10 s and one per validation
+    # progress=False (tests): quiet; the validation rows still go to val.csv
+    with ProgressLog("train", cfg.steps, live=None if progress else False,
+                     every_s=LOG_EVERY_S if progress else math.inf) as bar:
+        bar.update(step, "")
         while step < cfg.steps:
             progress_now = progress_of(step, elapsed(), cfg)
             if stop_after and step >= stop_after:
@@ -499,14 +500,19 @@ def train(cfg: TrainConfig | None, run_dir: Path, resume: Path | None = None, ca
             lv = float(terms["total"].detach())
             loss_ema = lv if loss_ema is None else 0.98 * loss_ema + 0.02 * lv
             final = f"refine{len(out['kp_stages']) - 1}" if out["kp_stages"] else "coarse"
-            bar.update(task, completed=step,
-                       info=f"loss {loss_ema:.3f}  kp {float(terms[final].detach()):.2f} px  val {last_row.get('kp_err_px_median', float('nan')):.2f} px"
-                            + (f" (Gaussian {last_row['gaussian_kp_err_px_median']:.2f} px)"
-                               if "gaussian_kp_err_px_median" in last_row else ""))
-            if cfg.max_minutes > 0:
-                bar.update(task, total=max(step + 1, int(step / max(progress_of(step, elapsed(), cfg), 1e-6))))
+            total = (max(step + 1, int(step / max(progress_of(step, elapsed(), cfg), 1e-6))) if cfg.max_minutes > 0
+                     else None)
+            bar.update(step, f"loss {loss_ema:.3f}  kp {float(terms[final].detach()):.2f} px  val "
+                             f"{last_row.get('kp_err_px_median', float('nan')):.2f} px"
+                             + (f" (Gaussian {last_row['gaussian_kp_err_px_median']:.2f} px)"
+                                if "gaussian_kp_err_px_median" in last_row else ""), total=total)
             if step % cfg.val_every == 0 or step == cfg.steps:
-                run_validation()
+                row = run_validation()
+                if progress:
+                    bar.note(step, f"validation: keypoints {row['kp_err_px_median']:.2f} px median, "
+                                   f"{row.get('kp_err_px_p90', float('nan')):.2f} px p90"
+                             + (f"; Gaussian {row['gaussian_kp_err_px_median']:.2f} px"
+                                if "gaussian_kp_err_px_median" in row else ""))
             if step % cfg.checkpoint_every == 0 or step == cfg.steps:
                 checkpoint()
                 if cfg.keep_every and step % cfg.keep_every == 0:

@@ -81,7 +81,8 @@ def bench_inference(typed_cfg, instances: list[int], duration_s: float, run_dir:
     times each fix from capture to arrival.  "with FC" also runs the plant
     and the flight computer (DKF + controller at 200 Hz) beside them, as on
     the vehicle.  Returns ``{"rows": [{"instances", "with_fc", "frequency_hz",
-    "delay_s", "delay_p95_s", ...}]}``.
+    "delay_s", "delay_p95_s", ...}]}``.  ``progress(instances, with_fc, fraction, fixes)`` on every turn of the
+    loop (the fraction of that configuration's run, its fixes so far).
     """
     import dataclasses as dc
 
@@ -99,7 +100,7 @@ def bench_inference(typed_cfg, instances: list[int], duration_s: float, run_dir:
                         caps.append(m[1].t)
                         arrivals.append(now)
                     if progress is not None:
-                        progress(n, with_fc, min(1.0, now / end))
+                        progress(n, with_fc, min(1.0, max(0.0, now / end)), len(arrivals))
                 st.poll_status()
                 status = dict(st.sup.status)
             arr = np.asarray(arrivals)
@@ -120,13 +121,14 @@ def bench_inference(typed_cfg, instances: list[int], duration_s: float, run_dir:
     return {"rows": rows, "duration_s": duration_s, "commanded_rate_hz": float(typed_cfg.scheduling.rate_hz)}
 
 
-def soak(typed_cfg, duration_s: float, window_s: float, run_dir: Path, progress=None) -> dict:
+def soak(typed_cfg, duration_s: float, window_s: float, run_dir: Path, progress=None, tick=None) -> dict:
     """Run the staggered instances and the flight computer at the commanded rate for a long time.
 
     Per window: achieved fix rate, delay mean and p95, dropped frames, and the
     resident memory of every process; plus the linear trend of each over the
     run (per hour), which should be nil: the grid holds the rate and nothing
-    accumulates.
+    accumulates.  ``progress(fraction, window)`` as each window closes; ``tick(fraction, fixes)`` on every other
+    turn of the loop (``fixes``: those of the open window so far), for a display between windows.
     """
     windows = []
     interrupted = False
@@ -157,6 +159,8 @@ def soak(typed_cfg, duration_s: float, window_s: float, run_dir: Path, progress=
                     w_start = now
                     if progress is not None:
                         progress(min(1.0, now / duration_s), windows[-1])
+                elif tick is not None:  # (the clock is negative until the processes' common start)
+                    tick(min(1.0, max(0.0, now / duration_s)), len(arrivals))
         except KeyboardInterrupt:  # Ctrl-C: keep the windows measured so far
             interrupted = True
 
