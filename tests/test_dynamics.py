@@ -139,7 +139,11 @@ def test_the_gyro_sees_every_turn_of_the_plant_through_take_off_and_touchdown(se
 
     cfg = compose(["+mission=hover", "mission.hover_s=2", "perception=oracle", "run.record=false", f"seed={seed}",
                    "hardware.imu.gyro_noise_density=0", "hardware.imu.gyro_bias_walk=0",
-                   "hardware.imu.gyro_bias_init_std=0"])
+                   "hardware.imu.gyro_bias_init_std=0",
+                   # 20 deg off the mission's heading: the climb turns it (0.07 deg in the window below; with the
+                   # filter's resting update the estimate no longer drifts on the deck, and a vehicle that starts
+                   # on its heading climbs turning only 0.016 deg, too little to check against)
+                   "hardware.plant.initial_rpy_deg=[0,0,20]"])
     rows = {"truth": [], "imu": []}
     res = run_flight(cfg, tmp_path, extra_taps=(lambda topic, msg, t: rows[topic].append(msg) if topic in rows else None,))
     assert res.metrics["stop_reason"] == "mission_complete"
