@@ -19,6 +19,11 @@ defaults:
 seed: 0
 
 hydra:
+  # Missions saved from the GUI: a config folder of the user's (viewer.missions_dir; <dir>/mission/<name>.yaml),
+  # searched after conf/ so that +mission=<name> composes them.  Move it with the VITLCTL_MISSIONS_DIR environment
+  # variable (a hydra.searchpath=[...] override replaces this list).
+  searchpath:
+    - file://${oc.env:VITLCTL_MISSIONS_DIR,${oc.env:HOME,''}/.config/vitlctl/missions}
   run:
     dir: runs/${now:%Y-%m-%d}/${now:%H-%M-%S}-${mission.name}
   sweep:

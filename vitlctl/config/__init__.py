@@ -15,6 +15,7 @@ import dataclasses
 import importlib
 import itertools
 import math
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -38,6 +39,10 @@ def ensure_registered() -> None:
     installed (no entry points) still gets them.
     """
     global _registered
+    # The user's missions folder (conf/config.yaml's hydra.searchpath, viewer.missions_dir) exists only once the GUI
+    # has saved a mission there; until then Hydra would warn on every composition that it "is not available".  (Set
+    # on every call: a test runner resets the filters between tests; an identical filter replaces the old one.)
+    warnings.filterwarnings("ignore", message=r"provider=hydra\.searchpath in main, path=.* is not available")
     if _registered:
         return
     from hydra.core.config_store import ConfigStore

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import ipaddress
+import os
 import re
 from dataclasses import dataclass
 
@@ -11,6 +12,14 @@ from vitlctl.config.fields import fld
 LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
 MIN_TOKEN_CHARS = 16
 _URL_SAFE = re.compile(r"[A-Za-z0-9._~-]+")
+MISSIONS_DIR_ENV = "VITLCTL_MISSIONS_DIR"
+# The same folder as conf/config.yaml's hydra.searchpath entry (one formula, as OmegaConf writes it and as Python does).
+MISSIONS_DIR_DEFAULT = "${oc.env:" + MISSIONS_DIR_ENV + ",${oc.env:HOME,''}/.config/vitlctl/missions}"
+
+
+def searched_missions_dir() -> str:
+    """The user's missions folder Hydra searches: ``$VITLCTL_MISSIONS_DIR``, else ``$HOME/.config/vitlctl/missions``."""
+    return os.environ.get(MISSIONS_DIR_ENV, os.environ.get("HOME", "") + "/.config/vitlctl/missions")
 
 
 def is_loopback(host: str) -> bool:
@@ -50,13 +59,26 @@ class ViewerConfig:
         unit="Hz",
         ge=0,
     )
-    camera_width_px: int = fld(320, "width of the camera frame shown in the frustum (downscaled)", unit="px", gt=0)
+    camera_width_px: int = fld(
+        640, "width of the camera frame sent to the browser's camera window (downscaled; never enlarged)", unit="px",
+        gt=0,
+    )
+    follow_vehicle: bool = fld(
+        True, "the 3D view starts framing the vehicle and moves with it (the View tab's 'follow vehicle' toggle)"
+    )
     max_splats: int = fld(200000, "most 3DGS Gaussians sent to the browser (a larger .ply is subsampled)", gt=0)
     max_speed_mps: float = fld(1.5, "highest horizontal speed a plan may ask of the vehicle", unit="m/s", gt=0)
     max_climb_speed_mps: float = fld(0.8, "highest vertical speed a plan may ask", unit="m/s", gt=0)
     max_accel_mps2: float = fld(2.0, "highest acceleration a plan may ask", unit="m/s^2", gt=0)
     max_thrust_fraction: float = fld(0.8, "share of the rotors' full thrust a plan may need at its peak", gt=0, le=1)
     runs_dir: str = fld("runs", "folder under which flights started from the GUI write runs/<date>/<time>-<mission>")
+    missions_dir: str = fld(
+        MISSIONS_DIR_DEFAULT,
+        "config folder of the user's own missions: the GUI's 'Save as mission config' writes <dir>/mission/<name>.yaml "
+        "(never into the source tree), and Hydra searches it after conf/, so `vitlctl fly +mission=<name>` flies it; "
+        f"it is ${MISSIONS_DIR_ENV} when set, else ~/.config/vitlctl/missions: move it with that variable (Hydra's "
+        "search path follows it; a value set here alone is refused)",
+    )
     keep_open: bool = fld(True, "after a `vitlctl fly ... gui=true` flight, keep serving until Ctrl-C")
     token: str = fld(
         "",
@@ -72,6 +94,14 @@ class ViewerConfig:
 
     def check(self) -> list[str]:
         problems = []
+        searched = searched_missions_dir()
+        if not self.missions_dir.strip():
+            problems.append(f"missions_dir: empty (is {MISSIONS_DIR_ENV} set to an empty string?)")
+        elif self.missions_dir != searched:
+            problems.append(
+                f"missions_dir: Hydra searches {searched} for saved missions, not {self.missions_dir}: move the folder "
+                f"with the environment variable {MISSIONS_DIR_ENV}={self.missions_dir} instead"
+            )
         if self.token and len(self.token) < MIN_TOKEN_CHARS:
             problems.append(f"token: needs at least {MIN_TOKEN_CHARS} characters, got {len(self.token)}")
         elif self.token and not _URL_SAFE.fullmatch(self.token):

@@ -3,9 +3,13 @@
 Live, the GUI thread drains the flight's ``MessageBuffer`` into ``Telemetry``
 and draws its newest snapshot; replaying, it draws ``telemetry.snapshot(t)`` at
 the replay clock's time.  Either way the same ``SceneView`` / ``LivePanel`` /
-``PlotPanel`` code runs, at ``viewer.update_rate_hz`` (poses, panel) and
-``viewer.plot_rate_hz`` (trails, plots).  An error while drawing is counted and
-shown; it never reaches the flight, which only ever appends to the buffer.
+``PlotPanel`` / ``CameraView`` code runs, at ``viewer.update_rate_hz`` (poses,
+panel) and ``viewer.plot_rate_hz`` (trails, plots).  An error while drawing is
+counted and shown; it never reaches the flight, which only ever appends to the buffer.
+
+The page: the plots docked left, the controls docked right, the 3D view between
+them (nothing covers the vehicle it follows), the camera frame floating over the
+view's lower left corner.
 """
 
 from __future__ import annotations
@@ -23,17 +27,29 @@ from vitlctl.gui import auth
 from vitlctl.gui.camera_feed import FrameFeed, downscale
 from vitlctl.gui.mission_panel import MissionPanel
 from vitlctl.gui.missions import mission_names
-from vitlctl.gui.panels import LivePanel, PlotPanel
+from vitlctl.gui.panels import CAMERA_SIZES_PX, NO_PLOT_LIVE, NO_PLOT_REPLAY, CameraView, LivePanel, PlotPanel
 from vitlctl.gui.planning import PlanLimits, Preview
 from vitlctl.gui.replay import Replay, ReplayControls
 from vitlctl.gui.runner import FlightRunner
-from vitlctl.gui.scene import SceneView, splat_arrays, splat_pose
+from vitlctl.gui.scene import SceneView, initial_view, splat_arrays, splat_pose
 from vitlctl.gui.tap import MessageBuffer
-from vitlctl.gui.telemetry import Telemetry
+from vitlctl.gui.telemetry import PoseView, Snapshot, Telemetry
 from vitlctl.scene.camera import Camera
 from vitlctl.scene.ship import build_ship
 
-INITIAL_CAMERA = {"position": (-18.0, -14.0, 10.5), "look_at": (5.0, -3.0, 0.0), "up": (0.0, 0.0, 1.0)}
+PLOTS_WIDTH_PX = 340  # the plot window, docked left
+
+
+def standing(x, yaw_rad: float = 0.0) -> PoseView:
+    """The vehicle at rest at ``x`` in S, level, heading ``yaw_rad`` (before a flight: where the plan starts)."""
+    return PoseView(np.asarray(x, float), np.zeros(3), np.array([np.cos(yaw_rad / 2), 0.0, 0.0, np.sin(yaw_rad / 2)]))
+
+
+def camera_caption(snap: Snapshot, source: str) -> str:
+    """What the camera window says under its frame: when it was seen and where it came from."""
+    if snap.truth is None:
+        return "from the vehicle on the deck (no flight yet)"
+    return f"t = {snap.t:.1f} s ({source})"
 
 
 def _splats(renderer_cfg, max_n: int):
@@ -63,6 +79,8 @@ class GuiApp:
     the plan limits; live, its renderer's camera and vehicle are the flight's
     (a replay takes the camera from the recorded run).  ``base_overrides`` are
     the command line's config overrides, kept for flights started from the GUI.
+    Missions are listed from ``conf_dir`` and ``missions_dir`` (default
+    ``viewer.missions_dir``), and saved into the latter.
     Every request must pass ``auth``'s checks: the operator ``token`` (``viewer.token``
     or a new one; ``None`` with ``viewer.require_token=false``, loopback only), the
     Origin and, on loopback, the Host; ``url`` carries the token.
@@ -78,6 +96,7 @@ class GuiApp:
         port: int | None = None,
         mission: str | None = None,
         conf_dir: Path = CONF_DIR,
+        missions_dir: Path | None = None,
         runs_dir: Path | None = None,
     ):
         v = typed.viewer
@@ -96,8 +115,7 @@ class GuiApp:
             self.gate, host=host, port=v.port if port is None else port, label="vitlctl", verbose=False
         )
         self.server.gui.configure_theme(control_width="large")
-        for key, value in INITIAL_CAMERA.items():
-            setattr(self.server.initial_camera, key, value)
+        self.server.gui.main_panel.dock_right()
         self.buffer = MessageBuffer(v.buffer_messages)
         self.runner = FlightRunner(self.buffer, Path(runs_dir or v.runs_dir))
         renderer_cfg = typed.renderer
@@ -118,6 +136,12 @@ class GuiApp:
         )
         self.feed = FrameFeed(renderer_cfg, camera, v.camera_width_px) if v.camera_rate_hz > 0 else None
         self.telemetry = replay.telemetry if replay is not None else Telemetry(camera.T_BC, v.history_rate_hz)
+        # Before a flight the vehicle stands where the plan starts (on its gear over the landing spot until a plan
+        # is drawn); a replay starts where the log does.
+        self.parked = standing([0.0, 0.0, float(typed.vehicle.gear_height_m)])
+        first = None if replay is None else replay.telemetry.snapshot(replay.timeline.start_s).truth
+        for key, value in initial_view(self.parked.x if first is None else first.x).items():
+            setattr(self.server.initial_camera, key, value)
         self.max_rotor = float(typed.vehicle.rotor_speed_max_rad_s)
         self.errors = 0
         self.last_error = ""
@@ -129,7 +153,8 @@ class GuiApp:
                 self.replay_controls = ReplayControls(gui, replay)
         tabs = gui.add_tab_group()
         if replay is None:
-            names = mission_names(conf_dir)
+            self.missions_dir = Path(missions_dir or v.missions_dir).expanduser()
+            names = mission_names(conf_dir, self.missions_dir)
             initial = mission if mission in names else ("outback" if "outback" in names else names[0])
             with tabs.add_tab("Mission"):
                 self.mission_panel = MissionPanel(
@@ -142,6 +167,7 @@ class GuiApp:
                     on_plan=self._draw_plan,
                     start_flight=self.start_flight,
                     conf_dir=conf_dir,
+                    missions_dir=self.missions_dir,
                 )
         with tabs.add_tab("Live"):
             self.live = LivePanel(gui, self.max_rotor)
@@ -149,19 +175,28 @@ class GuiApp:
         # browser resize in viser 1.1's client, and beside the scene they can be watched with any tab open.
         self.plot_window = gui.add_panel()
         with self.plot_window.add_tab("Plots"):
-            self.plots = PlotPanel(gui, v.plot_window_s)
+            self.plots = PlotPanel(gui, v.plot_window_s, NO_PLOT_LIVE if replay is None else NO_PLOT_REPLAY)
         self.plot_window.dock_left()
-        self.plot_window.set_width(400)
+        self.plot_window.set_width(PLOTS_WIDTH_PX)
+        self.camera_view = CameraView(gui, visible=v.camera_rate_hz > 0)
         with tabs.add_tab("View"):
             self.follow = gui.add_checkbox(
-                "follow vehicle", False, hint="Keep the view behind and above the true vehicle"
+                "follow vehicle",
+                bool(v.follow_vehicle),
+                hint="Keep the vehicle in view: the camera moves with it (orbit and zoom stay yours)",
             )
+            self.follow.on_update(lambda _: None if self.follow.value else self.scene.stop_following())
             self.layer_boxes = {}
             for layer in self.scene.layers:
                 box = gui.add_checkbox(layer, self.scene.shown(layer))
                 box.on_update(lambda _, name=layer, b=box: self.scene.set_layer(name, bool(b.value)))
                 self.layer_boxes[layer] = box
             self.show_camera = gui.add_checkbox("camera frame", v.camera_rate_hz > 0)
+            self.show_camera.on_update(lambda _: self.camera_view.set_visible(bool(self.show_camera.value)))
+            self.camera_size = gui.add_dropdown(
+                "camera frame size", tuple(CAMERA_SIZES_PX), initial_value=self.camera_view.size
+            )
+            self.camera_size.on_update(lambda _: self.camera_view.set_size(str(self.camera_size.value)))
         self.plots.choice.on_update(lambda _: setattr(self, "_slow_done", False))
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -227,6 +262,7 @@ class GuiApp:
         self._drawn_t = self._cam_t = self._mae = None
         self._slow_done = False
         self.scene.reset()
+        self.plots.clear()
 
     def attach_flight(self, control, run_dir: Path) -> None:
         """Show a flight run by the caller (``vitlctl fly ... gui=true``), with Land and Abort wired to it."""
@@ -239,6 +275,9 @@ class GuiApp:
 
     def _draw_plan(self, p: Preview | None) -> None:
         self.scene.show_plan(None if p is None else p.segments(), None if p is None else p.waypoints())
+        if p is not None:
+            self.parked = standing(p.pos[0], p.trajectory.yaw_rad)
+            self._drawn_t = self._cam_t = None  # redraw the standing vehicle and its camera's view
 
     # ------------------------------------------------------------------ drawing
 
@@ -268,8 +307,7 @@ class GuiApp:
         tel = self.telemetry
         changed = t != self._drawn_t
         snap = tel.snapshot(t)
-        if self.follow.value:
-            self.scene.follow_vehicle(snap)
+        parked = self.parked if self.replay is None and snap.truth is None else None
         if self.mission_panel is not None:
             self.mission_panel.update_state(snap.phase)
         if now >= self._next_slow and (changed or not self._slow_done):
@@ -282,13 +320,19 @@ class GuiApp:
             self._slow_done = False  # the trails and plots lag this pose: redraw them when due
         if changed or self._drawn_t is None:
             self._drawn_t = t
-            self.scene.update_poses(snap)
-            self.live.update(snap, self._mae, self.buffer_note())
-        self._update_camera(snap, now)
+            self.scene.update_poses(snap, parked)
+            if tel.has_samples:
+                self.live.update(snap, self._mae, self.buffer_note())
+            else:
+                self.live.waiting(self.runner.running, self.buffer_note())
+        if self.follow.value:
+            self.scene.follow_vehicle()
+        self._update_camera(snap, parked, now)
         return t
 
-    def _update_camera(self, snap, now: float) -> None:
-        if not self.show_camera.value or snap.truth is None or now < self._next_cam or snap.t == self._cam_t:
+    def _update_camera(self, snap: Snapshot, parked: PoseView | None, now: float) -> None:
+        pose = snap.truth if snap.truth is not None else parked
+        if not self.show_camera.value or pose is None or now < self._next_cam or snap.t == self._cam_t:
             return
         rate = self.viewer.camera_rate_hz
         if rate <= 0:
@@ -298,8 +342,10 @@ class GuiApp:
         latest = self.buffer.latest_image
         if latest is not None and self.replay is None:
             image = downscale(np.asarray(latest[0].pixels), self.viewer.camera_width_px)
+            source = "the flight's frame"
         elif self.feed is not None:
-            image = self.feed.render(snap.truth.x, snap.truth.quat)
+            image = self.feed.render(pose.x, pose.quat)
+            source = "rendered by the GUI"
         else:
             return
-        self.scene.set_image(image)
+        self.camera_view.show(image, camera_caption(snap, source))

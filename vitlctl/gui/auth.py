@@ -36,6 +36,7 @@ from http import HTTPStatus
 from urllib.parse import parse_qs, urlsplit
 
 from vitlctl.config.viewer import is_loopback
+from vitlctl.gui import page
 
 TOKEN_PARAM = "token"
 NO_TOKEN = "no operator token: open the URL with ?token=... that the command printed when it started the GUI"
@@ -171,7 +172,7 @@ def serve(gate: Gate, **viser_kwargs):
 
         def gated_serve(handler, *args, process_request=None, **kwargs):
             if getattr(process_request, "__module__", "").startswith("viser."):
-                process_request = gate.wrap(process_request)
+                process_request = gate.wrap(page.wrap(process_request))  # the page: with its labels tied (page.py)
                 installed.append(True)
             return original(handler, *args, process_request=process_request, **kwargs)
 

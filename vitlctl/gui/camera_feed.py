@@ -1,4 +1,4 @@
-"""The camera frame shown in the GUI's frustum.
+"""The camera frame shown in the GUI's camera window.
 
 When the flight's stream carries rendered frames (``Image`` on ``image.<k>``)
 the newest is shown.  When it does not (simulated time with the oracle), the GUI

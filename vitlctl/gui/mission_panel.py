@@ -5,7 +5,9 @@ Every edit recomposes the mission (the same composition and validation as
 the ship and checked against the flight volume and the vehicle's limits
 (``planning.check_plan``).  Start flies the plan (refused with the reason when
 the check fails); Land and Abort act on the running flight; Save writes the plan
-as ``conf/mission/<name>.yaml``.
+as ``<viewer.missions_dir>/mission/<name>.yaml``, a folder of the user's that
+Hydra searches (never the source tree's ``conf/``).  Paths are shown relative to
+the working directory (or the home folder) and may wrap, so they fit the panel.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from pathlib import Path
 
 from vitlctl.config import CONF_DIR, ConfigError
 from vitlctl.gui import missions
+from vitlctl.gui.panels import path_html
 from vitlctl.gui.planning import PARAMS, PlanLimits, Preview, check_plan, plan_summary, preview
 from vitlctl.gui.runner import FlightRunner
 
@@ -36,6 +39,7 @@ class MissionPanel:
         on_plan: Callable[[Preview | None], None],
         start_flight: Callable[[object, str], Path] | None = None,
         conf_dir: Path = CONF_DIR,
+        missions_dir: Path | str | None = None,
     ):
         self.base_overrides = list(base_overrides)
         self.limits = limits
@@ -43,6 +47,11 @@ class MissionPanel:
         self.on_plan = on_plan
         self.start_flight_fn = start_flight or runner.start
         self.conf_dir = Path(conf_dir)
+        if missions_dir is None:
+            from vitlctl.config.viewer import searched_missions_dir
+
+            missions_dir = searched_missions_dir()
+        self.missions_dir = Path(missions_dir).expanduser()
         self.cfg = self.typed = None
         self.refusals: list[str] = ["no plan yet"]
         self._quiet = False
@@ -60,7 +69,9 @@ class MissionPanel:
             self.abort = gui.add_button("Abort", color="red", hint="Stop the flight now")
             self.state = gui.add_markdown("mission state: **ready**")
         with gui.add_folder("Save plan", expand_by_default=False):
-            self.save_name = gui.add_text("name", initial_value=f"{initial}_edited")
+            self.save_name = gui.add_text(
+                "name", initial_value=f"{initial}_edited", hint="Lower-case letters, digits and _; the name to fly"
+            )
             self.save = gui.add_button("Save as mission config")
             self.save_text = gui.add_markdown("")
         self.choice.on_update(lambda _: self.load_mission())
@@ -163,7 +174,7 @@ class MissionPanel:
         else:
             text = "**ready**"
         if r.run_dir is not None and r.state != "idle":
-            text += f"\n\nrun folder `{r.run_dir}`"
+            text += f"\n\nrun folder {path_html(r.run_dir)}"
         if self._note:
             text += f"\n\n{self._note}"
         content = f"mission state: {text}"
@@ -176,9 +187,9 @@ class MissionPanel:
             msg = "not saved: there is no valid plan"
         else:
             try:
-                path = missions.save_mission(name, self.cfg, self.mission, self.conf_dir)
-                msg = f"saved `{path}`: fly it with `vitlctl fly +mission={name}`"
-                names = missions.mission_names(self.conf_dir)
+                path = missions.save_mission(name, self.cfg, self.mission, self.missions_dir, self.conf_dir)
+                msg = f"saved as {path_html(path)}\n\nfly it with `vitlctl fly +mission={name}`"
+                names = missions.mission_names(self.conf_dir, self.missions_dir)
                 if name not in self.choice.options:
                     self.choice.options = names
             except ValueError as exc:

@@ -33,6 +33,7 @@ PARAMS: tuple[tuple[str, str, str, float], ...] = (
 )
 
 SAVED_MARK = "# saved by vitlctl gui"
+MOVE_ARROW = " \u2192 "  # between the plan's moves: one character, which a narrow panel never splits (as it does "->")
 _NAME = re.compile(r"^[a-z][a-z0-9_]{0,63}$")
 
 
@@ -172,7 +173,7 @@ def check_plan(p: Preview, limits: PlanLimits, vehicle: VehicleConfig, altitude_
 def plan_summary(p: Preview) -> str:
     """One line: duration, path length, moves."""
     moves = [s.phase for s in p.trajectory.segments if s.start != s.end]
-    return f"{p.duration_s:.1f} s, {p.path_length_m:.1f} m of path, moves: {' -> '.join(moves)}"
+    return f"{p.duration_s:.1f} s, {p.path_length_m:.1f} m of path, moves: {MOVE_ARROW.join(moves)}"
 
 
 def param_overrides(params: dict[str, float]) -> list[str]:
@@ -194,7 +195,7 @@ def mission_name_problem(name: str) -> str | None:
 
 
 def mission_overlay(name: str, mission_node: dict, source: str) -> str:
-    """The text of ``conf/mission/<name>.yaml`` for a planned mission.
+    """The text of ``<viewer.missions_dir>/mission/<name>.yaml`` for a planned mission.
 
     ``mission_node`` is the composed ``mission`` node with its interpolations kept
     (``OmegaConf.to_container(cfg.mission, resolve=False)``), so legs that refer to

@@ -1,8 +1,8 @@
 """Replay of a recorded flight: the run's MCAP as ``Telemetry``, its timeline, and the replay controls.
 
 The run folder is read through ``vitlctl.report.load_run`` (an unfinished log of
-a killed flight is recovered); the same scene and panel code as live then draws
-``telemetry.snapshot(clock.t)``.
+a killed flight is recovered, a corrupt chunk skipped and counted); the same
+scene and panel code as live then draws ``telemetry.snapshot(clock.t)``.
 """
 
 from __future__ import annotations
@@ -11,6 +11,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from vitlctl.gui.camera_feed import camera_config
+from vitlctl.gui.panels import path_html
 from vitlctl.gui.telemetry import Telemetry
 from vitlctl.gui.timeline import ReplayClock, Timeline
 from vitlctl.report import RunData, load_run
@@ -48,7 +49,11 @@ class ReplayControls:
     def __init__(self, gui, replay: Replay):
         tl = replay.timeline
         self.clock = ReplayClock(tl, tl.start_s)
-        gui.add_markdown(f"**replay** of `{replay.run.run_dir}`" + (" (recovered log)" if replay.run.recovered else ""))
+        health = replay.run.health
+        damage = (f" ({health.chunks_corrupt} corrupt chunks skipped)" if health is not None and health.chunks_corrupt
+                  else "")
+        gui.add_markdown(f"**replay** of {path_html(replay.run.run_dir)}"
+                         + (" (recovered log)" if replay.run.recovered else "") + damage)
         self.slider = gui.add_slider("time [s]", min=tl.start_s, max=tl.end_s, step=0.05, initial_value=tl.start_s)
         self.play = gui.add_button("Play")
         self.speed = gui.add_dropdown("speed", SPEEDS, initial_value="1x")
@@ -73,7 +78,12 @@ class ReplayControls:
     def tick(self, wall_dt_s: float) -> float:
         """Advance the clock and mirror it in the widgets; returns the replay time."""
         t = self.clock.advance(wall_dt_s)
-        self.slider.value = round(t, 2)
-        self.play.label = "Pause" if self.clock.playing else "Play"
-        self.label.content = time_label(t, self.clock.timeline)
+        # each assignment is a message to every browser (and redraws its widget): only on change
+        for handle, name, value in (
+            (self.slider, "value", round(t, 2)),
+            (self.play, "label", "Pause" if self.clock.playing else "Play"),
+            (self.label, "content", time_label(t, self.clock.timeline)),
+        ):
+            if getattr(handle, name) != value:
+                setattr(handle, name, value)
         return t

@@ -301,6 +301,11 @@ class Telemetry:
     # ------------------------------------------------------------------ reading
 
     @property
+    def has_samples(self) -> bool:
+        """Whether any pose has arrived (before that the GUI says there is no flight yet)."""
+        return any(s.n for s in (self.truth, self.estimate, self.desired))
+
+    @property
     def latest_t(self) -> float:
         """The newest time any pose series has reached (live: 'now')."""
         return max((s.t[-1] for s in (self.truth, self.estimate, self.desired) if s.n), default=0.0)
