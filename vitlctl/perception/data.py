@@ -133,7 +133,7 @@ def render_sample(renderer, env, seed: int, index: int, factor: int = 1) -> Samp
 
     rng = np.random.default_rng([seed, index])
     ev = float("nan")
-    if getattr(env, "kind", "") == "volume":
+    if isinstance(env, FlightVolume):
         T_SB, ev = env.sample(rng)
         look = replace(renderer.appearance(rng), exposure_ev=ev)
         frame = renderer.render(renderer.camera.pose_in_ship(T_SB), rng, look=look)

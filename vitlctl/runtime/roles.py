@@ -24,23 +24,6 @@ from vitlctl.runtime.wall import (
 )
 
 
-def _child_setup_hwm(spec: ProcessSpec, hwm: int):
-    """``_child_setup`` with this process's publisher bound at a queue limit of ``hwm`` messages per subscriber
-    (ZeroMQ takes a socket's limit when it binds: it cannot be lowered afterwards)."""
-    import signal
-
-    from vitlctl.runtime.wall import SUPERVISOR, _keys, _set_priority
-    from vitlctl.transport import AuthContext, Publisher, Subscriber
-
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    _set_priority(spec)
-    ctx = AuthContext()
-    keys = _keys(spec.config.runtime, spec.name, spec.endpoints)
-    pub = Publisher(ctx, spec.endpoints[spec.name], keys, hwm=hwm)
-    control = Subscriber(ctx, [spec.endpoints[SUPERVISOR]], ["control"], keys)
-    return ctx, pub, control, keys
-
-
 def _role_nodes(spec: ProcessSpec):
     """This process's nodes (its role's in the graph) and a subscriber group per set of other processes, for
     exactly the topics its nodes read that other roles write."""
@@ -256,7 +239,7 @@ def run_ground(spec: ProcessSpec) -> None:
     from vitlctl.transport import IMAGE_HWM, LinkEmulator, LinkModel, Subscriber
     from vitlctl.vehicle import Quadrotor
 
-    ctx, pub, control, keys = _child_setup_hwm(spec, IMAGE_HWM)  # frames of ~0.9 MB: seconds of them, not GB
+    ctx, pub, control, keys = _child_setup(spec, IMAGE_HWM)  # frames of ~0.9 MB: seconds of them, not GB
     cfg = spec.config
     rt = cfg.runtime
     vehicle = Quadrotor(cfg.vehicle)

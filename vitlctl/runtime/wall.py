@@ -207,16 +207,17 @@ def _set_priority(spec: ProcessSpec) -> None:
             pass
 
 
-def _child_setup(spec: ProcessSpec):
+def _child_setup(spec: ProcessSpec, hwm: int = 0):
     """Common start of every child: ignore Ctrl-C (the supervisor stops us), open the sockets (with this process's
-    own CURVE key pair where the run has keys)."""
-    from vitlctl.transport import AuthContext, Publisher, Subscriber
+    own CURVE key pair where the run has keys).  ``hwm``: the publisher's queue limit per subscriber (ZeroMQ
+    takes a socket's limit when it binds: it cannot be lowered afterwards); 0: the transport's default."""
+    from vitlctl.transport import DEFAULT_HWM, AuthContext, Publisher, Subscriber
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     _set_priority(spec)
     ctx = AuthContext()
     keys = _keys(spec.config.runtime, spec.name, spec.endpoints)
-    pub = Publisher(ctx, spec.endpoints[spec.name], keys)
+    pub = Publisher(ctx, spec.endpoints[spec.name], keys, hwm=hwm or DEFAULT_HWM)
     control = Subscriber(ctx, [spec.endpoints[SUPERVISOR]], ["control"], keys)
     return ctx, pub, control, keys
 
