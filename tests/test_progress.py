@@ -174,3 +174,15 @@ def test_a_flight_in_a_log_prints_a_progress_line_every_period_and_its_next_comm
         "  vitlctl report flight        # the table and the paper's figures, from the log",
         "  vitlctl gui --replay flight  # play the flight back in the browser",
     ]
+
+
+def test_bench_dkf_reports_each_timed_round_outside_what_it_times():
+    """``bench dkf``'s progress: one call per timed round, counting up to the total it announces."""
+    from vitlctl.estimation.bench import bench_dkf
+
+    calls = []
+    result = bench_dkf(delays_s=(0.05, 0.55), repeats=3, progress=lambda done, total, line: calls.append((done, total, line)))
+    assert [c[0] for c in calls] == list(range(1, 2 * 2 * 4 + 1))  # 2 delays x 2 modes x (3 + 1 warm-up) rounds
+    assert {c[1] for c in calls} == {16}
+    assert calls[0][2] == "delay 0.05 s, delayed: round 0/3" and calls[-1][2] == "delay 0.55 s, naive: round 3/3"
+    assert len(result["rows"]) == 4 and all(r["update_us_median"] > 0 for r in result["rows"])

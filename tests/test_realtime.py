@@ -2,6 +2,7 @@
 
 import json
 import math
+import re
 import subprocess
 
 import numpy as np
@@ -182,17 +183,32 @@ def vitlctl_children(mark: str = "realtime"):
     return mine
 
 
-def test_realtime_flight_survives_a_killed_instance_and_leaves_nothing_behind(tmp_path, monkeypatch):
+def test_realtime_flight_survives_a_killed_instance_and_leaves_nothing_behind(tmp_path, monkeypatch, capsys):
+    """... and, its output not a terminal (pytest captures it), prints a progress line every ``run.progress_log_s``
+    and the processes' table once at the end."""
     from vitlctl.pipeline import run_flight_realtime
 
     monkeypatch.setenv("VITLCTL_TEST_MARK", "realtime")
     # inference 0.2 s of each instance's 0.4 s slot: frames are not dropped because 6 processes share 2 cores
     # (at the paper's 0.36 s an instance is left 0.04 s of slack, which a loaded machine overruns now and then)
-    cfg = compose(["perception=oracle", "+mission=hover", "mission.hover_s=4", "runtime=realtime", "runtime.show_status=false",
-                   "perception.inference_s=0.2", f"runtime.base_port={free_base_port()}"])
+    cfg = compose(["perception=oracle", "+mission=hover", "mission.hover_s=4", "runtime=realtime", "runtime.show_status=true",
+                   "run.progress_log_s=2", "perception.inference_s=0.2", f"runtime.base_port={free_base_port()}"])
     typed = validate(cfg)
     result = run_flight_realtime(typed, tmp_path, kill_instance_at=(1, 6.0))
     m = result.metrics
+    out = capsys.readouterr().out
+    assert "\x1b" not in out  # no cursor codes in a log
+    lines = [re.match(r"^t = (\d+\.\d)/(\d+\.\d) s  (\w+)(?:  fixes (\d+))?(?:  delay p50 (\d+) ms)?(?:  restarts (\d))?$", x)
+             for x in out.splitlines() if x.startswith("t = ") and "/" in x.split(" s ")[0]]
+    assert all(lines), out
+    # one line per 2 s of the supervisor's loop (its flight lasts duration_s plus the start), the first after 2 s
+    assert m["duration_s"] / 2 - 2 <= len(lines) <= m["duration_s"] / 2 + 2, (len(lines), m["duration_s"])
+    t = [float(x.group(1)) for x in lines]
+    assert t == sorted(t) and 1.0 <= t[0] <= 3.5 and t[-1] <= m["duration_s"] + 0.5, out
+    fixes = [int(x.group(4)) for x in lines if x.group(4)]
+    assert len(fixes) >= len(lines) - 2 and fixes == sorted(fixes) and fixes[-1] > 10
+    assert lines[-1].group(6) == "1"  # instance 1, killed at 6 s, restarted once
+    assert out.count("vitlctl realtime  t = ") == 1  # the table, once, at the end
     assert m["stop_reason"] == "mission_complete"
     assert m["restarts"] == {"instance-1": 1}
     assert any(e[1] == "restart" for e in m["events"])

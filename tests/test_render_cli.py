@@ -91,3 +91,6 @@ def test_bench_render_command_writes_json(app, tmp_path):
     assert r.exit_code == 0, r.output
     rows = json.loads(out.read_text())["rows"]
     assert {"renderer", "gaussians", "fps"} <= set(rows[0]) and len(rows) == 3
+    # not a terminal: a plain line as each row starts (and every 10 s), no live bar
+    progress = [x for x in r.output.splitlines() if x.startswith("bench render ")]
+    assert progress[:2] == ["bench render 0/16: row 1: mesh", "bench render 15/16: row 2: gaussian cpu 2,000"], r.output

@@ -86,8 +86,9 @@ def bench_dkf_cmd(
     """Cost of the DKF per IMU step and per delayed update (0.05, 0.55, 5.5 s at 200 Hz) vs a numpy baseline."""
     from vitlctl.estimation.bench import bench_dkf, print_bench_table
 
-    with console.status("timing the delayed Kalman filter..."):
-        result = bench_dkf(repeats=repeats, estimate_gyro_bias=gyro_bias)
+    with ProgressLog("bench dkf", 1) as prog:  # timed rounds done; a log: a line every LOG_EVERY_S
+        result = bench_dkf(repeats=repeats, estimate_gyro_bias=gyro_bias,
+                           progress=lambda done, total, line: prog.update(done, line, total=total))
     print_bench_table(result, console)
     if json_path is not None:
         json_path.parent.mkdir(parents=True, exist_ok=True)

@@ -173,8 +173,11 @@ def bench_dkf(
     baseline_repeats: int = 10,
     modes=("delayed", "naive"),
     estimate_gyro_bias: bool = False,
+    progress=None,
 ) -> dict:
     """Time the filter's IMU step and fix update for each delay and mode, beside the numpy baseline.
+
+    ``progress(done, total, line)`` after each timed round (outside what is timed).
 
     Returns ``{"rows": [...], ...}``; each row has ``delay_s, mode,
     imu_step_us_median/_p99, update_us_median/_p99,
@@ -203,6 +206,7 @@ def bench_dkf(
         return PoseMeasurement(t, p, T_BC.R, fix_cov, "bench", 0)
 
     rows = []
+    rounds, done = len(delays_s) * len(modes) * (repeats + 1), 0
     for delay in delays_s:
         tau = float(delay) + 3.0 * h
         baseline_ns: list[int] = []
@@ -244,6 +248,9 @@ def bench_dkf(
                         t_hist, u_hist, s_hist, P_hist, t_m, fix.p, fix.R, fix.cov, f.R_BC, f.p_BC, f.q
                     )
                     baseline_ns.append(time.perf_counter_ns() - t0)
+                done += 1
+                if progress is not None:
+                    progress(done, rounds, f"delay {delay:g} s, {mode}: round {rep}/{repeats}")
             mode_rows.append((mode, step_ns, update_ns))
         if not baseline_ns:  # no delayed mode asked for: time the baseline on a fresh history
             raise ValueError("bench_dkf needs 'delayed' among the modes for its baseline")

@@ -186,8 +186,9 @@ def bench_render_command(
     frames: int = typer.Option(20, help="Timed frames per 3DGS row (the mesh row times 15x as many)."),
 ):
     """Frames per second at 640x480 of the mesh and 3DGS renderers (CPU; gsplat where CUDA is present)."""
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
     from rich.table import Table
+
+    from vitlctl.console import ProgressLog
 
     from vitlctl.render.bench import bench_render
 
@@ -197,12 +198,20 @@ def bench_render_command(
         _fail(f"--gaussians: expected comma-separated integers, got {gaussians!r}")
     if not counts or min(counts) <= 0 or frames < 1:
         _fail("--gaussians needs counts > 0 and --frames >= 1")
-    with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
-                  TimeElapsedColumn(), console=console, transient=False) as prog:
+    # frames rendered over all rows (a CUDA row adds its own); a log: a line every LOG_EVERY_S and one per row
+    with ProgressLog("bench render", 15 * frames + len(counts) * frames, console) as prog:
+        frames_done, planned, rows_seen = [0], [0], [0]
 
         def progress(desc: str, total: int):
-            task = prog.add_task(desc, total=total)
-            return lambda: prog.advance(task)
+            planned[0] += total
+            rows_seen[0] += 1
+            prog.note(frames_done[0], f"row {rows_seen[0]}: {desc}")
+
+            def advance() -> None:
+                frames_done[0] += 1
+                prog.update(frames_done[0], desc, total=max(planned[0], prog.total))
+
+            return advance
 
         result = bench_render(gaussians=counts, mesh_frames=15 * frames, gaussian_frames=frames, progress=progress)
     table = Table(title=f"bench render ({result['resolution'][0]}x{result['resolution'][1]}, "

@@ -210,6 +210,7 @@ def run_nodes(spec: ProcessSpec) -> None:
             vals["queue_dropped"] = sum(sub.dropped for _topics, sub in subs)  # the queue limits' drops, counted
             if mission is not None:
                 vals["phase"] = mission.phase
+                vals["end_s"] = mission.end_s + mission.t_offset  # the mission's end in flight time (progress lines)
             vals.update(_summaries(nodes))
             if spec.process.role.rt_priority:
                 vals["rt_priority"] = spec.rt_granted  # 0: the OS did not grant SCHED_FIFO

@@ -7,6 +7,7 @@ flight on a stop event, and stops everything cleanly.
 
 from __future__ import annotations
 
+import math
 import multiprocessing as mp
 import os
 import signal
@@ -196,7 +197,8 @@ class Supervisor:
                         clock, taps, frame_eps=grounds) if taps else None
         reason = "max_duration"
         live = None
-        if self.rt.show_status and self.console is not None:
+        progress_due = self._progress_due()
+        if self.rt.show_status and self.console is not None and self.console.is_terminal:
             from rich.live import Live
 
             live = Live(self._table(clock), console=self.console, refresh_per_second=4, transient=False)
@@ -274,6 +276,8 @@ class Supervisor:
                     break
                 if live is not None:
                     live.update(self._table(clock))
+                elif progress_due():
+                    self.console.print(self.progress_line(now), highlight=False, markup=False, soft_wrap=True)
                 time.sleep(0.05)
         finally:
             if stalled is not None:  # never leave a stopped process behind
@@ -283,6 +287,8 @@ class Supervisor:
                 live.update(self._table(clock))
                 live.stop()
                 self.console.print()
+            elif self.console is not None and self.rt.show_status:  # a log: the processes' table once, at the end
+                self.console.print(self._table(clock))
             recorder_killed = self._shutdown(ctl, clock)
             # each process's last status, sent as it stopped (the recorder's last of all, as it closed its log)
             until = time.monotonic() + 0.5
@@ -385,6 +391,31 @@ class Supervisor:
         if self.console is not None:
             self.console.print(f"t = {clock.now():7.2f} s  recorder_killed: {detail}", highlight=False)
         return True
+
+    def _progress_due(self):
+        """Where the output is not a terminal (a log, a pipe), a progress line is due every ``run.progress_log_s`` of
+        wall time (``run.progress`` false, 0 s or no console: never); a terminal has the live table instead."""
+        from vitlctl.console import Every
+
+        run = self.cfg.run
+        if self.console is None or self.console.is_terminal or not run.progress:
+            return lambda: False
+        return Every(run.progress_log_s)
+
+    def progress_line(self, now: float) -> str:
+        """The flight in one line, from the processes' latest status: ``t = 20.0/102.0 s  leg1  fixes 95  delay p50
+        112 ms  restarts 0`` (what is not known yet is left out)."""
+        from vitlctl.console import flight_line
+
+        fc = next((v for v in self.status.values() if "phase" in v), {})
+        line = flight_line(now, max(float(fc.get("end_s", now)), now), str(fc.get("phase", "starting")),
+                           fc.get("fixes"), math.nan)
+        if "delay_p50_s" in fc:
+            line += f"  delay p50 {1e3 * fc['delay_p50_s']:.0f} ms"
+        restarts = sum(s.restarts for s in self.children.values())
+        if restarts:
+            line += f"  restarts {restarts}"
+        return line
 
     def _table(self, clock: _Clock):
         from rich.table import Table
