@@ -170,3 +170,10 @@ class MockHardware:
 
     def nodes(self) -> dict[str, Node]:
         return {"plant": self.plant, "imu": self.imu, "vicon": self.vicon}
+
+    @staticmethod
+    def checks(cfg, duration_s: float, role: str):
+        """``vitlctl hw check``: the simulated sensors at rest and the renderer (``vitlctl_mock.check``)."""
+        from vitlctl_mock.check import checks
+
+        return checks(cfg, duration_s, role)

@@ -1,8 +1,8 @@
 """The ``vitlctl`` command line (typer): the root app, where every command group is mounted.
 
 One module per group: ``flight`` (``fly``, ``config``), ``bench`` (``bench loop|dkf|accuracy|inference``),
-``soak``, ``report``, ``keys`` (``keys generate``); ``common`` holds the helpers they share (argument split, config
-validation).  The renderers', GUI's and pose estimator's commands come from ``render/cli.py``, ``gui/cli.py`` and
+``soak``, ``report``, ``keys`` (``keys generate``), ``hw`` (``hw check``); ``common`` holds the helpers they share
+(argument split, config validation).  The renderers', GUI's and pose estimator's commands come from ``render/cli.py``, ``gui/cli.py`` and
 ``perception/cli.py``.  Command modules import their heavy libraries inside the command bodies, so
 ``vitlctl --help`` and ``vitlctl config`` stay fast.
 """
@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import typer
 
-from vitlctl.cli import bench, campaign, flight, keys, report, soak
+from vitlctl.cli import bench, campaign, flight, hw, keys, report, soak
 from vitlctl.config import ensure_registered
 from vitlctl.console import PASS_THROUGH
 
@@ -22,6 +22,8 @@ campaign_app = typer.Typer(no_args_is_help=True, help="Campaigns: many flights, 
 app.add_typer(campaign_app, name="campaign")
 keys_app = typer.Typer(no_args_is_help=True, help="CURVE keys of the real-time processes (docs/security.md).")
 app.add_typer(keys_app, name="keys")
+hw_app = typer.Typer(no_args_is_help=True, help="The vehicle's hardware: check each device before a flight.")
+app.add_typer(hw_app, name="hw")
 
 
 def _register_subcommands() -> None:
@@ -53,6 +55,7 @@ def _register_commands() -> None:
     campaign_app.command("faults", context_settings=PASS_THROUGH)(campaign.campaign_faults)
     app.command("report")(report.report)
     keys_app.command("generate", context_settings=PASS_THROUGH)(keys.keys_generate)
+    hw_app.command("check", context_settings=PASS_THROUGH)(hw.hw_check)
 
 
 _register_subcommands()
