@@ -127,3 +127,54 @@ def test_hw_check_command_prints_a_line_per_device_writes_json_and_exits_1_on_a_
     assert r.returncode == 2 and "--role: 'nowhere' is none of both, ground, onboard" in r.stderr + r.stdout
     r = cli("hw", "check", "hardware.imu.rate_hz=-1")
     assert r.returncode == 2 and "hardware.imu.rate_hz" in r.stderr + r.stdout and "Traceback" not in r.stderr
+
+
+def _video(path, n=50, fps=25.0, w=160, h=120):
+    import cv2
+
+    out = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), fps, (w, h))
+    for i in range(n):
+        img = np.zeros((h, w, 3), np.uint8)
+        img[:, : (i + 1) * w // n] = 255
+        out.write(img)
+    out.release()
+    return path
+
+
+def test_hw_check_hardware_lab_against_the_emulators(cli, tmp_path):
+    """``vitlctl hw check hardware=lab``: a VN-100 on a pseudo-terminal, a PX4-like autopilot on loopback UDP,
+    libmotioncapture's mock backend and a video file as the camera; every line passes with the devices'
+    figures, and a body the capture system does not stream fails its line and the exit code."""
+    from conftest import free_base_port
+
+    from vitlctl_lab.autopilot_emulator import AutopilotEmulator
+    from vitlctl_lab.vn100_emulator import Vn100Emulator
+
+    video = _video(tmp_path / "deck.avi")
+    out = tmp_path / "hw.json"
+    with Vn100Emulator(gyro_noise=1e-3, accel_noise=0.01) as imu, AutopilotEmulator() as ap:
+        args = ["hw", "check", "hardware=lab", "--duration", "1.5", "--json", str(out),
+                f"runtime.base_port={free_base_port() + 1}", f"hardware.imu.port={imu.port}",
+                f"hardware.motors.connection=udpout:127.0.0.1:{ap.port}", "hardware.mocap.type=mock",
+                'hardware.mocap.mock_bodies="vitl(1.0,2.0,0.1,1,0,0,0);ship(0,0,0,1,0,0,0)"',
+                "hardware.mocap.rate_hz=100", "hardware.use_camera=true", f"hardware.camera.source={video}",
+                "hardware.camera.rate_hz=25", "hardware.camera.loop=true"]
+        r = cli(*args)
+        assert r.returncode == 0, r.stdout + r.stderr
+        rows = {d["device"]: d for d in json.loads(out.read_text())["devices"]}
+        assert list(rows) == ["imu", "motors", "mocap", "camera", "link"] and all(d["ok"] for d in rows.values())
+        imu_row = rows["imu"]
+        assert imu_row["source"] == f"VN-100 on {imu.port} at 921600" and imu_row["rate_hz"] == pytest.approx(200, rel=0.01)
+        assert imu_row["values"]["gravity_mps2"] == pytest.approx(9.81, abs=0.02) and imu_row["values"]["crc_errors"] == 0
+        assert rows["motors"]["values"]["answered"] == rows["motors"]["values"]["commands"] >= 5
+        assert rows["motors"]["rate_hz"] >= 5  # the emulator beats at 10 Hz
+        assert rows["mocap"]["values"]["bodies"] == ["ship", "vitl"] and rows["mocap"]["values"]["jitter_mm"] < 0.01
+        assert 90 < rows["mocap"]["rate_hz"] < 110
+        assert rows["camera"]["figure"].startswith("160x120, ") and 22 < rows["camera"]["rate_hz"] < 28
+        assert "5/5 devices pass" in r.stdout
+        r = cli(*args, "hardware.mocap.rigid_body=ghost", "hardware.use_camera=false")
+    assert r.returncode == 1
+    rows = {d["device"]: d for d in json.loads(out.read_text())["devices"]}
+    assert list(rows) == ["imu", "motors", "mocap", "link"] and not rows["mocap"]["ok"]
+    assert "no body 'ghost'" in rows["mocap"]["detail"] and "ship, vitl" in rows["mocap"]["detail"]
+    assert "3/4 devices pass; failed: mocap" in r.stdout
