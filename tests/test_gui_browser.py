@@ -373,6 +373,7 @@ def test_live_gui_watches_a_realtime_flight_and_lands_it(browser, artefacts):
     token = secrets.token_hex(16)  # fixed here (viewer.token): the test does not read the URL the command prints
     proc = subprocess.Popen(
         [sys.executable, "-m", "vitlctl.cli", "fly", "perception=oracle", "+mission=hover", "mission.hover_s=120",
+         "mission.idle_s=2", "mission.climb_speed_mps=0.6",  # quicker on and off the deck
          # Chromium, the GUI and six processes on two cores: fixes reach the filter 0.6-1.2 s after capture, past
          # the default history (stale), and the failsafe would land the vehicle before the operator does.  This test
          # is about the operator's Land, so: slack in each inference slot, a longer history, no vision timeout.

@@ -26,6 +26,11 @@ from vitlctl.transport import (
 )
 
 
+# the hover mission, quicker on and off the deck than the default (2 s idle, 0.6 m/s climb: 6 s less a flight); the
+# real-time flights here fly the mission's phases on the wall clock, so its length is the suite's time
+HOVER = ["+mission=hover", "mission.idle_s=2", "mission.climb_speed_mps=0.6"]
+
+
 def test_grid_keeps_the_commanded_rate_with_jittery_service():
     """Two hours at 8.5 Hz from 3 instances whose service time wanders 0.27 +- 0.015 s and sags: no drift, few drops."""
     rng = np.random.default_rng(0)
@@ -191,7 +196,7 @@ def test_realtime_flight_survives_a_killed_instance_and_leaves_nothing_behind(tm
     monkeypatch.setenv("VITLCTL_TEST_MARK", "realtime")
     # inference 0.2 s of each instance's 0.4 s slot: frames are not dropped because 6 processes share 2 cores
     # (at the paper's 0.36 s an instance is left 0.04 s of slack, which a loaded machine overruns now and then)
-    cfg = compose(["perception=oracle", "+mission=hover", "mission.hover_s=4", "runtime=realtime", "runtime.show_status=true",
+    cfg = compose(["perception=oracle", *HOVER, "mission.hover_s=4", "runtime=realtime", "runtime.show_status=true",
                    "run.progress_log_s=2", "perception.inference_s=0.2", f"runtime.base_port={free_base_port()}"])
     typed = validate(cfg)
     result = run_flight_realtime(typed, tmp_path, kill_instance_at=(1, 6.0))
@@ -234,7 +239,7 @@ def test_realtime_flight_feeds_taps_and_obeys_the_operators_land(tmp_path, monke
     monkeypatch.setenv("VITLCTL_TEST_MARK", "realtime")
     # inference 0.2 s: at the paper's 0.36 s the wall-clock chain (render, link, busy instance, a loaded flight
     # computer) hands the filter fixes 0.64-0.72 s old, past tau_max_s: stale, and the failsafe lands
-    cfg = compose(["perception=oracle", "+mission=hover", "mission.hover_s=120", "runtime=realtime",
+    cfg = compose(["perception=oracle", *HOVER, "mission.hover_s=120", "runtime=realtime",
                    "runtime.show_status=false", "perception.inference_s=0.2", f"runtime.base_port={free_base_port()}"])
     typed = validate(cfg)
     control = FlightControl()
@@ -266,7 +271,7 @@ def test_realtime_flight_abort_stops_it_as_aborted(tmp_path, monkeypatch):
     from vitlctl.pipeline import FlightControl, run_flight_realtime
 
     monkeypatch.setenv("VITLCTL_TEST_MARK", "realtime")
-    cfg = compose(["perception=oracle", "+mission=hover", "mission.hover_s=120", "runtime=realtime",
+    cfg = compose(["perception=oracle", *HOVER, "mission.hover_s=120", "runtime=realtime",
                    "runtime.show_status=false", "perception.inference_s=0.2", f"runtime.base_port={free_base_port()}"])
     control = FlightControl()
 
@@ -294,7 +299,7 @@ def test_sigkill_of_the_supervisor_takes_its_processes_down_and_the_log_is_finis
     env = dict(os.environ, VITLCTL_TEST_MARK="realtime-orphans", PYTHONWARNINGS="ignore")
     run = tmp_path / "run"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "vitlctl.cli", "fly", "perception=oracle", "+mission=hover", "mission.hover_s=60",
+        [sys.executable, "-m", "vitlctl.cli", "fly", "perception=oracle", *HOVER, "mission.hover_s=60",
          "runtime=realtime", "runtime.show_status=false", f"runtime.base_port={free_base_port()}",
          f"hydra.run.dir={run}"], cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
     )
@@ -318,7 +323,7 @@ def test_soak_reports_windows_and_trends_and_keeps_them_on_ctrl_c(tmp_path, monk
     from vitlctl.runtime.bench import soak
 
     monkeypatch.setenv("VITLCTL_TEST_MARK", "realtime")
-    cfg = compose(["perception=oracle", "+mission=hover", "mission.hover_s=60", "runtime=realtime",
+    cfg = compose(["perception=oracle", *HOVER, "mission.hover_s=60", "runtime=realtime",
                    "runtime.show_status=false", f"runtime.base_port={free_base_port()}", "scheduling.rate_hz=5",
                    "perception.inference_s=0.2"])  # slack in each slot, as in the killed-instance test
     seen = []
@@ -380,7 +385,7 @@ def test_realtime_vision_loss_is_a_failsafe_landing_not_a_flight_on_blind(tmp_pa
     # the safety pilot is off: this is about the failsafe.  Its landing is flown on dead reckoning (~9 s from
     # the stop to touchdown), and 8 s of hover fixes leave the accelerometer bias loose enough that one run here
     # drifted 3.01 m from the desired path before touchdown, which the 3 m safety check then ended as tracking_lost
-    cfg = compose(["perception=oracle", "+mission=hover", "mission.hover_s=12", "runtime=realtime",
+    cfg = compose(["perception=oracle", *HOVER, "mission.hover_s=12", "runtime=realtime",
                    "runtime.show_status=false", "scheduling.instances=1", "scheduling.rate_hz=2.5",
                    "perception.inference_s=0.2", "runtime.max_restarts=0", f"runtime.base_port={free_base_port()}",
                    "run.abort_tracking_error_m=0"])
@@ -402,7 +407,7 @@ def test_realtime_safety_stops_a_vehicle_blown_away_as_simulated_time_does(tmp_p
     ``test_flight`` stops as ``tracking_lost``, with the node's detail in metrics.json."""
     from vitlctl.pipeline import run_flight
 
-    cfg = compose(["perception=oracle", "+mission=hover", "mission.hover_s=30", "estimator=truth",
+    cfg = compose(["perception=oracle", *HOVER, "mission.hover_s=30", "estimator=truth",
                    "hardware.plant.disturbance_force_n=[0.0,0.0,500.0]", "runtime=realtime",
                    "runtime.show_status=false", f"runtime.base_port={free_base_port()}"])
     m = run_flight(cfg, tmp_path).metrics
@@ -427,7 +432,7 @@ def test_the_graph_decides_which_process_runs_a_node(tmp_path):
             n["role"] = "plant"
     graph = tmp_path / "safety_on_the_plant.yaml"
     graph.write_text(yaml.safe_dump(raw))
-    cfg = compose(["perception=oracle", "+mission=hover", "mission.hover_s=30", "estimator=truth",
+    cfg = compose(["perception=oracle", *HOVER, "mission.hover_s=30", "estimator=truth",
                    "hardware.plant.disturbance_force_n=[0.0,0.0,500.0]", f"run.pipeline={graph}", "runtime=realtime",
                    "runtime.show_status=false", f"runtime.base_port={free_base_port()}"])
     result = run_flight(cfg, tmp_path / "run")
@@ -486,7 +491,7 @@ def test_process_faults_land_or_fly_on_and_the_log_reaches_the_stop(tmp_path, fa
     the metrics come from what was logged)."""
     from vitlctl.pipeline import read_segments, run_flight
 
-    cfg = compose(["perception=oracle", "+mission=hover", "mission.hover_s=8", "runtime=realtime",
+    cfg = compose(["perception=oracle", *HOVER, "mission.hover_s=8", "runtime=realtime",
                    "runtime.show_status=false", f"runtime.base_port={free_base_port()}", f"faults={fault}",
                    "faults.at_s=9", "run.abort_tracking_error_m=0"])
     m = run_flight(cfg, tmp_path).metrics

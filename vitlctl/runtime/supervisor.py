@@ -43,15 +43,33 @@ def _die_with_supervisor() -> None:
 
 
 def _child_main(target: str, spec: ProcessSpec) -> None:
-    _die_with_supervisor()
+    """Run the role; then exit at once with its code, once its own cleanup (the recorder's MCAP, its sockets) has
+    run.  The interpreter's teardown is skipped: a SIGTERM that lands while a role is still starting leaves a
+    ZeroMQ context whose ``__del__`` would wait forever in ``term()`` for a socket another thread holds (an orphan
+    the supervisor's death would otherwise leave behind)."""
+    code = 0
     try:
+        _die_with_supervisor()
         from vitlctl.runtime import roles
 
         getattr(roles, target)(spec)
+    except SystemExit as exc:
+        code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
     except Exception:  # noqa: BLE001 - a child's crash is reported by the supervisor, with its traceback in the log
         path = Path(spec.run_dir) / f"{spec.name}.crash.txt"
         path.write_text(traceback.format_exc())
-        raise SystemExit(1) from None
+        code = 1
+    finally:
+        import logging
+        import sys
+
+        logging.shutdown()
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except (OSError, ValueError):
+                pass
+        os._exit(code)
 
 
 @dataclass
