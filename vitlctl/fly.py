@@ -30,11 +30,16 @@ def task(cfg: DictConfig) -> dict:
         from vitlctl.sweep import run_job
 
         return run_job(lambda: _fly(cfg, out_dir), out_dir, HydraConfig.get().job.num)
+    from vitlctl.runtime.supervisor import StartError
+
     try:
         return _fly(cfg, out_dir)
     except ConfigError as exc:  # found only at launch (a port in use): one line, as the start-up checks
         error(str(exc))
         raise SystemExit(2) from None
+    except StartError as exc:  # a real-time flight that could not start (the other machine, the clocks)
+        error(str(exc))
+        raise SystemExit(1) from None
 
 
 def _fly(cfg: DictConfig, out_dir: Path) -> dict:
@@ -51,7 +56,7 @@ def _fly(cfg: DictConfig, out_dir: Path) -> dict:
     else:  # real time: the supervisor prints its status and the events (a tap here would be one more subscriber)
         result = run_flight(cfg, out_dir)
     m = result.metrics
-    if cfg.run.print_table and m["estimation"] is not None:
+    if cfg.run.print_table and m.get("estimation") is not None:
         estimator = HydraConfig.get().runtime.choices.get("estimator")
         print_table(m, Console(), title=f"{cfg.mission.name}: estimator={estimator}")
     for line in closing_lines(m, out_dir, next_commands=not multirun):

@@ -380,7 +380,7 @@ def run_flight_realtime(typed: VitlConfig, out_dir: Path, kill_instance_at: tupl
 
     from vitlctl.graph import load_graph, processes
     from vitlctl.runtime.supervisor import Supervisor
-    from vitlctl.runtime.wall import check_endpoints
+    from vitlctl.runtime.wall import check_endpoints, local_machines
 
     build_flight(typed)  # every config error surfaces here, before a process starts
     check_endpoints(typed.runtime, processes(load_graph(typed.run.pipeline), typed))  # hosts, CURVE keys, ports
@@ -388,9 +388,24 @@ def run_flight_realtime(typed: VitlConfig, out_dir: Path, kill_instance_at: tupl
     wall0 = time.perf_counter()
     info = Supervisor(typed, out_dir, console).run(kill_instance_at=kill_instance_at, taps=taps, control=control)
     wall = time.perf_counter() - wall0
+    if "ground" not in local_machines(typed.runtime):  # the vehicle's side: the log and the figures are the ground's
+        metrics = onboard_metrics(info, wall)
+        (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
+        return FlightResult(metrics, out_dir, {})
     metrics = realtime_metrics(typed, out_dir, info, wall)
     (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
     return FlightResult(metrics, out_dir, {})
+
+
+def onboard_metrics(info, wall_s: float) -> dict:
+    """The vehicle's side of a flight on two machines: how it ended as its processes said, their last status, the
+    clock offset it flew on (``clock``); the flight's figures are the ground's ``metrics.json``."""
+    fc = next((v for v in info.status.values() if "phase" in v), {})
+    return {"machine": "onboard", "stop_reason": info.stop_reason, "duration_s": float(fc.get("t_s", 0.0)),
+            "wall_s": wall_s, "real_time_factor": float(fc.get("t_s", 0.0)) / wall_s if wall_s > 0 else 0.0,
+            "estimation": None, "restarts": info.restarts, "events": info.events, "clock": info.clock,
+            "timing": {k: fc[k] for k in ("fixes", "delay_mean_s", "delay_p50_s", "delay_p95_s") if k in fc},
+            "processes": {n: info.status.get(n, {}) for n, runs in info.processes.items() if n in info.status}}
 
 
 def realtime_metrics(typed: VitlConfig, out_dir: Path, info, wall_s: float) -> dict:
@@ -462,8 +477,11 @@ def realtime_metrics(typed: VitlConfig, out_dir: Path, info, wall_s: float) -> d
         "stop_reason": info.stop_reason,
         "evaluated_s": evaluated_s,
         "restarts": info.restarts,
-        "processes": {name: {"runs": r, "cpu_s": float(status[name].get("cpu_s", float("nan")))}
-                      for name, r in runs.items()},  # what each ran and the CPU it used
+        # what each ran, the CPU it used and, on two machines, where its machine's clock stood against the flight's
+        "processes": {name: {"runs": r, "cpu_s": float(status[name].get("cpu_s", float("nan"))),
+                             **({"clock_offset_s": float(status[name]["clock_offset_s"])}
+                                if "clock_offset_s" in status[name] else {})}
+                      for name, r in runs.items()},
         "events": [list(e) for e in info.events],
         "faults": {"kind": typed.faults.kind, "at_s": typed.faults.at_s, "duration_s": typed.faults.duration_s,
                    "injected": [list(e) for e in info.events if e[1] == "fault_injected"]},

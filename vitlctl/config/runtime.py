@@ -56,7 +56,23 @@ class RealtimeRuntimeConfig:
     show_status: bool = fld(True, "live status table in the terminal")
     max_duration_s: float = fld(1800.0, "stop the run after this much time at the latest", unit="s", gt=0)
     torch_threads: int = fld(1, "intra-op threads of each estimator instance", ge=1)
+    roles: list[str] = fld([], "the machines whose processes this command starts: [] both (one machine); [ground] "
+                               "on the ground PC (it leads: the start, the stop, the log, the clock service); "
+                               "[onboard] on the vehicle (its processes follow the ground's start, on the ground's "
+                               "clock)")
+    clock_skew_s: float = fld(0.0, "added to this machine's monotonic clock (emulates a machine whose clock is off, "
+                                   "as two machines' are; tests and drills)", unit="s", ge=-1e6, le=1e6)
+    clock_timeout_s: float = fld(30.0, "how long the onboard side waits for the ground-onboard clock offset to "
+                                       "converge before it refuses to start", unit="s", gt=0, le=600)
 
+    def check(self):
+        """The rules across fields, each naming its key."""
+        bad = [r for r in self.roles if r not in MACHINES]
+        if bad or len(set(self.roles)) != len(self.roles):
+            yield f"roles: each of {', '.join(MACHINES)} at most once, got {list(self.roles)}"
+
+
+MACHINES = ("ground", "onboard")  # the graph's roles' machines (pipelines/*.yaml: roles.<r>.machine)
 
 SCHEMAS: dict[str, type] = {"sim": SimRuntimeConfig, "realtime": RealtimeRuntimeConfig}
 

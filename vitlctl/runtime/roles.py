@@ -214,6 +214,8 @@ def run_nodes(spec: ProcessSpec) -> None:
             vals.update(_summaries(nodes))
             if spec.process.role.rt_priority:
                 vals["rt_priority"] = spec.rt_granted  # 0: the OS did not grant SCHED_FIFO
+            if spec.clock_offset_s:
+                vals["clock_offset_s"] = spec.clock_offset_s  # its machine's clock to the flight's (two machines)
             _status(pub, clock, name, vals)
             stop = False
             for _topic, cm in control.drain():

@@ -18,7 +18,8 @@ from pathlib import Path
 from typing import Any
 
 from vitlctl.config.runtime import RealtimeRuntimeConfig
-from vitlctl.runtime.wall import SUPERVISOR, ProcessSpec, _Clock, _keys, endpoints
+from vitlctl.runtime.wall import (SUPERVISOR, ProcessSpec, _Clock, _keys, endpoints, local_machines, machine_time,
+                                  set_clock_offset)
 
 WORKER_STOP_TIMEOUT_S = 10.0  # how long the processes other than the recorder get to stop before SIGKILL
 RECORDER_STOP_TIMEOUT_S = 30.0  # how long the recorder gets to log what is queued and close its log before SIGKILL
@@ -72,6 +73,11 @@ def _child_main(target: str, spec: ProcessSpec) -> None:
         os._exit(code)
 
 
+class StartError(RuntimeError):
+    """A real-time flight that cannot start (a process died starting, the other machine is not there, the clocks
+    did not converge): the message is one line."""
+
+
 @dataclass
 class SupervisorResult:
     """How a real-time flight ended, as the supervisor saw it."""
@@ -82,6 +88,7 @@ class SupervisorResult:
     status: dict[str, dict]  # each process's last status values (its nodes' summaries as JSON)
     processes: dict[str, str]  # process name -> what it ran (its role's ``runs``), in graph order
     recorder_killed: bool = False  # the recorder did not close its log within RECORDER_STOP_TIMEOUT_S: SIGKILLed
+    clock: dict | None = None  # the onboard side's: the ground-onboard clock offset it flew on and its track
 
 
 @dataclass
@@ -160,6 +167,8 @@ class Supervisor:
         self.children: dict[str, Supervised] = {}
         self.events: list[tuple[float, str, str]] = []
         self.status: dict[str, dict] = {}
+        self.here = local_machines(self.rt)  # the machines whose processes this supervisor starts
+        self.clock_estimate: dict = {}  # the onboard side's: the ground-onboard clock offset it flew on
 
     def supervised(self, p, scripted: bool = False) -> Supervised:
         """The supervised child that runs graph process ``p``."""
@@ -167,7 +176,8 @@ class Supervisor:
 
         return Supervised(p.name, RUNNERS[p.role.runs], ProcessSpec(p, self.cfg, self.eps, -1.0, str(self.run_dir),
                                                                     self.graph, tuple(self.procs),
-                                                                    scripted=scripted))
+                                                                    scripted=scripted,
+                                                                    clock_offset_s=self.rt.clock_skew_s))
 
     @property
     def instances(self) -> list[str]:
@@ -196,12 +206,22 @@ class Supervisor:
         from vitlctl.nodes.safety import FLIGHT_ENDS
         from vitlctl.transport import AuthContext, Publisher, Subscriber
 
+        if "ground" not in self.here:
+            return self.follow()
         for p in self.procs:
-            self.children[p.name] = self.supervised(p)
+            if p.role.machine in self.here:
+                self.children[p.name] = self.supervised(p)
         recorder = self.recorder
+        set_clock_offset(self.rt.clock_skew_s)  # t0 and the flight clock are this (the ground's) machine's
         ctx = AuthContext()
         keys = _keys(self.rt, SUPERVISOR, self.eps)
         ctl = Publisher(ctx, self.eps[SUPERVISOR], keys)
+        clock_server = None
+        if "onboard" not in self.here:  # the vehicle's processes run elsewhere, on our clock: serve it
+            from vitlctl.hwcheck import clock_endpoint
+            from vitlctl.runtime.clocksync import ClockServer
+
+            clock_server = ClockServer(ctx, clock_endpoint(self.rt), clock=machine_time, keys=keys).start()
         status = Subscriber(ctx, [ep for n, ep in self.eps.items() if n != SUPERVISOR], ["status.", "events"], keys)
         time.sleep(0.2)  # let the subscriptions reach the children's publishers
         for s in self.children.values():
@@ -320,9 +340,119 @@ class Supervisor:
                 time.sleep(0.02)
             if feed is not None:
                 feed.stop()
+            if clock_server is not None:
+                clock_server.stop()
+            set_clock_offset(0.0)
             ctx.destroy(linger=0)
         return SupervisorResult(reason, {n: s.restarts for n, s in self.children.items() if s.restarts}, self.events,
                                 self.status, {p.name: p.role.runs for p in self.procs}, recorder_killed)
+
+    def follow(self) -> SupervisorResult:
+        """The vehicle's side of a flight on two machines (``runtime.roles=[onboard]``): measure the ground's clock
+        until the offset converges (else refuse to start), start this machine's processes on the ground's clock,
+        restart a dead instance, and stop when the ground says stop.  The offset goes on being measured: its track
+        is ``clock.csv`` in the run folder, its summary the result's ``clock``."""
+        from vitlctl.hwcheck import clock_endpoint
+        from vitlctl.messages import Event
+        from vitlctl.nodes.safety import FLIGHT_ENDS
+        from vitlctl.runtime.clocksync import ClockClient
+        from vitlctl.transport import AuthContext, Subscriber, TransportError
+
+        for p in self.procs:
+            if p.role.machine in self.here:
+                self.children[p.name] = self.supervised(p)
+        fc = next((p.name for p in self.procs if p.role.machine == "onboard" and p.role.runs == "nodes"),
+                  next(iter(self.children)))
+        ep = clock_endpoint(self.rt)
+        ctx = AuthContext()
+        keys = _keys(self.rt, fc, self.eps)  # the flight computer's identity: it is its clock that is measured
+        if keys is not None:
+            keys.servers[ep] = SUPERVISOR  # the ground's supervisor serves the clock
+        skew = self.rt.clock_skew_s
+        try:
+            client = ClockClient(ctx, ep, clock=lambda: time.monotonic() + skew, period_s=0.05, keys=keys).start()
+            control = Subscriber(ctx, [self.eps[SUPERVISOR]], ["control"], keys)
+            status = Subscriber(ctx, [self.eps[n] for n in self.children], ["status.", "events"], keys)
+        except TransportError as exc:
+            ctx.destroy(linger=0)
+            raise StartError(f"realtime: {exc}") from None
+        track = (Path(self.run_dir) / "clock.csv").open("w")
+        track.write("t_s,offset_s,uncertainty_s,delay_min_s,delay_median_s,samples,converged\n")
+        reason, t0, stopping, lost = "stopped", None, None, set()
+
+        def log_clock(t: float) -> dict:
+            e = client.estimate()
+            track.write(f"{t:.3f},{e['offset_s']!r},{e['uncertainty_s']!r},{e.get('delay_min_s', math.nan)!r},"
+                        f"{e.get('delay_median_s', math.nan)!r},{e['samples']},{int(bool(e['converged']))}\n")
+            return e
+
+        try:
+            if self.console is not None:
+                self.console.print(f"onboard: measuring the ground's clock at {ep} ...", highlight=False)
+            if not client.wait_converged(self.rt.clock_timeout_s):
+                e = client.estimate()
+                raise StartError(f"realtime: the ground's clock at {ep} did not converge within "
+                                 f"{self.rt.clock_timeout_s:g} s ({e['samples']} exchanges, {e['timeouts']} timeouts; "
+                                 f"is the ground running `vitlctl fly ... runtime.roles=[ground]`?)")
+            e = log_clock(0.0)
+            offset = skew + e["offset_s"]  # this machine's monotonic clock to the ground's
+            self.clock_estimate = {"offset_s": e["offset_s"], "uncertainty_s": e["uncertainty_s"]}
+            if self.console is not None:
+                self.console.print(f"onboard: the ground's clock is {1e3 * e['offset_s']:+.3f} +- "
+                                   f"{1e3 * e['uncertainty_s']:.3f} ms from ours; starting "
+                                   f"{', '.join(self.children)}", highlight=False)
+            for ch in self.children.values():
+                ch.spec.clock_offset_s = offset
+                self._start(ch)
+            next_log = time.monotonic() + 1.0
+            while True:
+                for _topic, msg in control.drain():
+                    if msg.kind == "start":
+                        t0 = float(msg.detail)
+                    elif msg.kind == "stop" and stopping is None:
+                        stopping = time.monotonic()
+                for topic, msg in status.drain():
+                    if topic.startswith("status.") and msg.t >= 0:
+                        self.status[msg.role] = msg.values
+                    elif topic == "events" and msg.kind in FLIGHT_ENDS:
+                        reason = msg.kind
+                if time.monotonic() >= next_log:
+                    next_log += 1.0
+                    log_clock(time.monotonic() + offset - t0 if t0 is not None else -1.0)
+                alive = [n for n, ch in self.children.items() if ch.proc.is_alive()]
+                if not alive:
+                    break
+                if stopping is not None and time.monotonic() - stopping > RECORDER_STOP_TIMEOUT_S:
+                    for n in alive:  # the ground said stop long ago: nothing of ours outlives the flight
+                        os.kill(self.children[n].proc.pid, signal.SIGKILL)
+                    break
+                for name, ch in self.children.items():
+                    if ch.proc.is_alive() or name in lost or stopping is not None:
+                        continue
+                    runs = ch.spec.process.role.runs
+                    if runs == "instance" and t0 is not None and ch.restarts < self.rt.max_restarts:
+                        ch.restarts += 1
+                        ch.spec.t0 = t0
+                        self.events.append((time.monotonic() + offset - t0, "restart",
+                                            f"{name} exited with code {ch.proc.exitcode}; restart {ch.restarts}"))
+                        self._start(ch)
+                    else:
+                        lost.add(name)
+                        self.events.append((-1.0 if t0 is None else time.monotonic() + offset - t0, "process_lost",
+                                            f"{name} exited with code {ch.proc.exitcode}"))
+                time.sleep(0.05)
+        finally:
+            for ch in self.children.values():
+                if ch.proc is not None:
+                    ch.proc.join(timeout=5.0)
+                    if ch.proc.is_alive():
+                        ch.proc.kill()
+            self.clock_estimate.update({k: v for k, v in client.estimate().items() if k != "age_s"})
+            client.stop()
+            track.close()
+            ctx.destroy(linger=0)
+        return SupervisorResult(reason, {n: ch.restarts for n, ch in self.children.items() if ch.restarts}, self.events,
+                                self.status, {p.name: p.role.runs for p in self.procs}, clock=self.clock_estimate)
 
     def _event(self, ctl, now: float, kind: str, detail: str) -> None:
         """A supervisor's event: in the result, on the console's log and in the flight's log."""
@@ -359,21 +489,24 @@ class Supervisor:
         """Wait for every process's hello, then give them all the same t0."""
         from vitlctl.messages import Event
 
-        waiting = set(self.children)
+        waiting = {p.name for p in self.procs}  # this machine's and, on two machines, the vehicle's
         deadline = time.monotonic() + 120.0
         while waiting and time.monotonic() < deadline:
             for topic, msg in status.drain():
                 if topic.startswith("status."):
                     waiting.discard(msg.role)
-            dead = [n for n in waiting if not self.children[n].proc.is_alive()]
+            dead = [n for n in waiting if n in self.children and not self.children[n].proc.is_alive()]
             if dead:
                 ctl.send("control", Event(0.0, "stop", "supervisor"))
-                raise RuntimeError(f"realtime: {', '.join(dead)} exited while starting (see {self.run_dir}/*.crash.txt)")
+                raise StartError(f"realtime: {', '.join(dead)} exited while starting (see {self.run_dir}/*.crash.txt)")
             time.sleep(0.05)
         if waiting:
             ctl.send("control", Event(0.0, "stop", "supervisor"))
-            raise RuntimeError(f"realtime: {', '.join(sorted(waiting))} did not start within 120 s")
-        t0 = time.monotonic() + self.rt.start_delay_s
+            remote = sorted(n for n in waiting if n not in self.children)
+            elsewhere = (f" ({', '.join(remote)} run on the onboard machine: is `vitlctl fly ... runtime.roles=[onboard]` "
+                         f"running there?)" if remote else "")
+            raise StartError(f"realtime: {', '.join(sorted(waiting))} did not start within 120 s{elsewhere}")
+        t0 = machine_time() + self.rt.start_delay_s
         for _ in range(5):
             ctl.send("control", Event(0.0, "start", repr(t0)))
             time.sleep(0.02)

@@ -41,11 +41,16 @@ def _bind_probe(host: str, port: int) -> OSError | None:
 
 
 def ports_in_use(cfg: RealtimeRuntimeConfig, procs) -> list[str]:
-    """The endpoints whose TCP port something on this machine already holds (another real-time run)."""
+    """The endpoints this machine binds (``local_machines``) whose TCP port something here already holds
+    (another real-time run)."""
     import errno
 
+    here = local_machines(cfg)
+    machine = {SUPERVISOR: "ground", **{p.name: p.role.machine for p in procs}}
     busy = []
     for name, ep in endpoints(cfg, procs).items():
+        if machine[name] not in here:
+            continue
         host, _, port = ep.removeprefix("tcp://").rpartition(":")
         exc = _bind_probe(host, int(port))
         if exc is not None and exc.errno == errno.EADDRINUSE:  # another error is the host's (host_problem)
@@ -68,6 +73,11 @@ def host_problem(host: str) -> str | None:
     return f"cannot bind {host} ({exc.strerror})"
 
 
+def local_machines(cfg: RealtimeRuntimeConfig) -> tuple[str, ...]:
+    """The machines whose processes this command starts (``runtime.roles``; none given: both)."""
+    return tuple(cfg.roles) or ("ground", "onboard")
+
+
 def key_names(procs) -> list[str]:
     """Whose key pairs a run needs: the supervisor's and each process's (``<name>.key`` / ``.key_secret``)."""
     return [SUPERVISOR, *(p.name for p in procs)]
@@ -79,11 +89,13 @@ def check_endpoints(cfg: RealtimeRuntimeConfig, procs) -> None:
     from vitlctl.config import ConfigError
     from vitlctl.transport import TransportError, check_keys_dir, is_loopback
 
-    for key in ("ground_host", "onboard_host"):
+    here = local_machines(cfg)
+    for key in (f"{m}_host" for m in here):
         problem = host_problem(getattr(cfg, key))
         if problem:
             raise ConfigError(f"runtime.{key}: {problem}")
-    names = key_names(procs)
+    names = [n for n in key_names(procs) if n == SUPERVISOR and "ground" in here
+             or any(p.name == n and p.role.machine in here for p in procs)]  # this machine's key pairs
     if cfg.curve.keys_dir:
         try:
             check_keys_dir(cfg.curve.keys_dir, names)
@@ -117,6 +129,7 @@ class ProcessSpec:
     scripted: bool = False  # benchmarks: the ground's camera flies the mission's path instead of following Vicon
     rt_granted: int = 0  # the SCHED_FIFO priority the OS granted the process (set in the child)
     segment: int = 0  # the recorder: which log segment it writes (a restarted one writes flight.<k>.mcap)
+    clock_offset_s: float = 0.0  # set_clock_offset's value for this process (its machine's, see there)
 
     @property
     def name(self) -> str:
@@ -137,12 +150,28 @@ def _keys(cfg: RealtimeRuntimeConfig, name: str = SUPERVISOR, eps: dict[str, str
     return CurveKeys(cfg.curve.keys_dir, name, {ep: n for n, ep in (eps or {}).items()})
 
 
+_CLOCK_OFFSET_S = 0.0  # this process's machine clock less its monotonic clock (set_clock_offset)
+
+
+def set_clock_offset(offset_s: float) -> None:
+    """Where this process's flight clock stands against its monotonic clock: ``runtime.clock_skew_s`` on the
+    ground (which leads), that plus the measured ground-onboard offset on the vehicle, so that both machines'
+    processes count flight time from the same t0 of the ground's clock."""
+    global _CLOCK_OFFSET_S
+    _CLOCK_OFFSET_S = float(offset_s)
+
+
+def machine_time() -> float:
+    """This machine's clock as the flight reads it: monotonic plus its offset [s]."""
+    return time.monotonic() + _CLOCK_OFFSET_S
+
+
 class _Clock:
     def __init__(self, t0: float):
         self.t0 = t0
 
     def now(self) -> float:
-        return time.monotonic() - self.t0
+        return time.monotonic() + _CLOCK_OFFSET_S - self.t0
 
     def sleep_until(self, t: float) -> None:
         d = t - self.now()
@@ -214,6 +243,7 @@ def _child_setup(spec: ProcessSpec, hwm: int = 0):
     from vitlctl.transport import DEFAULT_HWM, AuthContext, Publisher, Subscriber
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    set_clock_offset(spec.clock_offset_s)
     _set_priority(spec)
     ctx = AuthContext()
     keys = _keys(spec.config.runtime, spec.name, spec.endpoints)
