@@ -52,9 +52,9 @@ import numpy as np
 
 from vitlctl.config import ConfigError
 from vitlctl.messages import ImuSample
-from vitlctl.nodes.base import Bus, Node
 from vitlctl_lab import vn100
 from vitlctl_lab.config_imu import Vn100Config
+from vitlctl_lab.driver_node import DriverNode
 
 log = logging.getLogger(__name__)
 
@@ -357,53 +357,28 @@ class Vn100Driver:
         }
 
 
-class Vn100Node(Node):
-    """The ``imu`` node of ``hardware=lab``: the VN-100's samples in the body frame on the run's clock.
-
-    Ticks every runtime tick (``dt_s``) and publishes the samples stamped up to the tick's time.  The port is
-    opened in ``warm_up`` (before the run's clock starts), or at the first tick where nobody called it.
-    """
+class Vn100Node(DriverNode):
+    """The ``imu`` node of ``hardware=lab``: the VN-100's samples in the body frame on the run's clock, from a
+    ``Vn100Driver`` (``vitlctl_lab.driver_node``)."""
 
     name = "imu"
+    topic = "imu"
+    what = "imu (VN-100)"
     publishes = ("imu",)
 
     def __init__(self, cfg: Vn100Config, dt_s: float, *, clock=time.monotonic):
+        super().__init__(Vn100Driver(cfg, clock=clock), dt_s, clock=clock)
         self.cfg = cfg
-        self.period_s = dt_s
-        self.clock = clock
-        self.driver = Vn100Driver(cfg, clock=clock)
-        self.t0 = math.inf  # host monotonic time of the run's t = 0, as measured
-        self.samples = self.before_start = 0
-        self._error_logged = False
 
-    def warm_up(self) -> None:
-        """Open and configure the sensor (before the run's clock starts)."""
-        self.driver.start()
+    @property
+    def samples(self) -> int:
+        return self.published
 
-    def close(self) -> None:
-        self.driver.close()
-
-    def tick(self, t: float, bus: Bus) -> None:
-        d = self.driver
-        if not d.started:
-            d.start()
-        self.t0 = min(self.t0, self.clock() - t)
-        limit = t + self.t0
-        q = d.queue
-        while q and q[0].t_host <= limit:
-            s = q.popleft()
-            t_run = s.t_host - self.t0
-            if t_run < 0.0:
-                self.before_start += 1
-                continue
-            bus.publish("imu", ImuSample(t_run, s.gyro, s.accel))
-            self.samples += 1
-        if d.error and not self._error_logged:
-            self._error_logged = True
-            log.error("imu (VN-100): %s at t = %.3f s", d.error, t)
+    def message(self, sample: BodySample, t_run: float) -> ImuSample:
+        return ImuSample(t_run, sample.gyro, sample.accel)
 
     def summary(self) -> dict:
-        """What ``metrics.json`` reports under ``nodes.imu``."""
-        out = {"samples": self.samples, "before_start": self.before_start}
+        """What ``metrics.json`` reports under ``nodes.imu`` (``samples``: those published)."""
+        out = {"samples": self.published, "before_start": self.before_start}
         out.update(self.driver.counts())
         return out

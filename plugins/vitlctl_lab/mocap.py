@@ -54,8 +54,8 @@ import numpy as np
 
 from vitlctl.config import ConfigError
 from vitlctl.messages import MocapPose
-from vitlctl.nodes.base import Bus, Node
 from vitlctl_lab.config_mocap import MocapConfig
+from vitlctl_lab.driver_node import DriverNode
 from vitlctl_lab.imu_vn100 import _decade, _num
 
 log = logging.getLogger(__name__)
@@ -389,53 +389,18 @@ class MocapDriver:
         }
 
 
-class MocapNode(Node):
-    """The ``mocap`` node of ``hardware=lab``: ``T_WM`` of the tracked object on the run's clock (``/mocap``).
+class MocapNode(DriverNode):
+    """The ``vicon`` node of ``hardware=lab`` (whichever system ``type`` names): ``T_WM`` of the tracked object
+    on the run's clock (``/mocap``), from a ``MocapDriver`` (``vitlctl_lab.driver_node``)."""
 
-    Ticks every runtime tick (``dt_s``) and publishes the poses stamped up to the tick's time.  The stream is
-    started in ``warm_up`` (before the run's clock starts), or at the first tick where nobody called it.
-    """
-
-    name = "mocap"
+    name = "vicon"
+    topic = "mocap"
+    what = "mocap"
     publishes = ("mocap",)
 
     def __init__(self, cfg: MocapConfig, dt_s: float, *, clock=time.monotonic):
+        super().__init__(MocapDriver(cfg, clock=clock), dt_s, clock=clock)
         self.cfg = cfg
-        self.period_s = dt_s
-        self.clock = clock
-        self.driver = MocapDriver(cfg, clock=clock)
-        self.t0 = math.inf  # host monotonic time of the run's t = 0, as measured
-        self.published = self.before_start = 0
-        self._error_logged = False
 
-    def warm_up(self) -> None:
-        """Connect and wait for the body (before the run's clock starts)."""
-        self.driver.start()
-
-    def close(self) -> None:
-        self.driver.close()
-
-    def tick(self, t: float, bus: Bus) -> None:
-        d = self.driver
-        if not d.started:
-            d.start()
-        self.t0 = min(self.t0, self.clock() - t)
-        limit = t + self.t0
-        q = d.queue
-        while q and q[0].t_host <= limit:
-            s = q.popleft()
-            t_run = s.t_host - self.t0
-            if t_run < 0.0:
-                self.before_start += 1
-                continue
-            bus.publish("mocap", MocapPose(t_run, s.p, s.R))
-            self.published += 1
-        if d.error and not self._error_logged:
-            self._error_logged = True
-            log.error("mocap: %s at t = %.3f s", d.error, t)
-
-    def summary(self) -> dict:
-        """What ``metrics.json`` reports under ``nodes.mocap``."""
-        out = {"published": self.published, "before_start": self.before_start}
-        out.update(self.driver.counts())
-        return out
+    def message(self, sample: MarkerPose, t_run: float) -> MocapPose:
+        return MocapPose(t_run, sample.p, sample.R)
