@@ -93,9 +93,9 @@ def test_a_flight_on_two_machines_with_their_clocks_apart_flies_as_on_one(two_ma
     assert track[0].startswith("t_s,offset_s") and len(track) > 10
     assert all(abs(float(line.split(",")[1]) + SKEW_S) < 2e-3 for line in track[1:])
     assert gm["processes"]["fc"]["clock_offset_s"] == pytest.approx(SKEW_S + clock["offset_s"], abs=1e-3)
-    # the same flight on one machine
-    ref = run_flight(compose([*COMMON, f"runtime.base_port={free_base_port()}", "runtime.show_status=false"]),
-                     tmp_path / "one").metrics
+    # the same flight on one machine, with the same CURVE keys (encrypting a 0.9 MB frame costs milliseconds)
+    ref = run_flight(compose([*COMMON, f"runtime.base_port={free_base_port()}", "runtime.show_status=false",
+                              f"runtime.curve.keys_dir={keys}"]), tmp_path / "one").metrics
     t2, t1 = gm["timing"], ref["timing"]
     print(f"offset {clock['offset_s']:+.6f} s +- {clock['uncertainty_s']:.6f} (true {-SKEW_S:+.3f}); delay mean/p50/p95 "
           f"two machines {t2['delay_mean_s']:.4f}/{t2['delay_p50_s']:.4f}/{t2['delay_p95_s']:.4f} s, one "

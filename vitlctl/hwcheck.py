@@ -162,38 +162,40 @@ def judge_motors(heartbeats: int, duration_s: float, rtts_s: list[float], source
 ROLES = ("both", "ground", "onboard")
 
 
-def clock_endpoint(rt) -> str:
-    """Where the ground's clock service listens: ``runtime.ground_host`` at ``runtime.base_port - 1`` (beside the
-    flight's ports, which start at ``base_port``)."""
-    return f"tcp://{rt.ground_host}:{rt.base_port - 1}"
-
-
-def link_check(rt, duration_s: float, role: str, server_clock=None) -> DeviceCheck | None:
+def link_check(rt, duration_s: float, role: str, server_clock=None, fc: str = "fc") -> DeviceCheck | None:
     """The ground-onboard link: the onboard side exchanges clock stamps with the ground's clock service for the
     check's duration.  ``both`` (one machine) serves and asks; ``ground`` serves only (the onboard machine's
     check asks it, so it reports nothing itself); ``onboard`` asks a ground running ``hw check --role ground``
-    or a flight.  ``server_clock``: the ground's clock (tests inject an offset)."""
+    or a flight.  ``server_clock``: the ground's clock (tests inject an offset).  With ``runtime.curve.keys_dir``
+    the exchange is CURVE's, as in a flight: served as the supervisor, asked as the flight computer ``fc``."""
     import time
 
     from vitlctl.runtime.clocksync import ClockClient, ClockServer
-    from vitlctl.transport import AuthContext
+    from vitlctl.runtime.wall import SUPERVISOR, _keys, clock_endpoint
+    from vitlctl.transport import AuthContext, TransportError
 
     ep = clock_endpoint(rt)
     ctx = AuthContext()
     server = client = None
     try:
         if role in ("both", "ground"):
-            server = ClockServer(ctx, ep, **({"clock": server_clock} if server_clock else {}))
+            server = ClockServer(ctx, ep, keys=_keys(rt, SUPERVISOR),
+                                 **({"clock": server_clock} if server_clock else {}))
             server.start()
         if role == "ground":
             time.sleep(duration_s)
             return None
-        client = ClockClient(ctx, ep, period_s=min(0.1, duration_s / 25))  # 25 exchanges at least
+        keys = _keys(rt, fc)
+        if keys is not None:
+            keys.servers[ep] = SUPERVISOR
+        client = ClockClient(ctx, ep, period_s=min(0.1, duration_s / 25), keys=keys)  # 25 exchanges at least
         client.start()
         time.sleep(duration_s)
         summary = client.estimate()
         source = f"clock exchange with {ep}" + (" (served here)" if server is not None else "")
         return judge_link(summary, source, rate_hz=summary.get("samples", 0) / duration_s)
+    except TransportError as exc:
+        return failed("link", f"clock exchange with {ep}", str(exc))
     finally:
         if client is not None:
             client.stop()

@@ -26,7 +26,7 @@ from vitlctl.evaluation import align, consistency_of, evaluate, nees_series
 from vitlctl.graph import Graph, build_nodes, check_graph, load_graph, make_faults
 from vitlctl.nodes.base import Node
 from vitlctl.nodes.mission import MissionNode
-from vitlctl.nodes.safety import SafetyNode
+from vitlctl.nodes.safety import KILLED, SafetyNode, kill_nodes
 from vitlctl.records import McapRecorder
 from vitlctl.summaries import FilterSummary, as_json
 from vitlctl.vehicle import Quadrotor
@@ -154,12 +154,17 @@ class Collector:
         return out
 
 
+KILL_LOG_S = 0.1  # simulated time: the flight goes on this long after a kill, so its log shows the motors stopped
+
+
 class FlightControl:
     """Operator requests into a running flight (the GUI's Land and Abort), read by the flight's own loop."""
 
     def __init__(self):
         self.abort_requested = False
         self.land_requested = False  # for a real-time flight: the supervisor forwards it to the flight computer
+        self.kill_requested = False  # the same, for the kill
+        self.killed_at: float | None = None  # simulated time: when the kill cut the motors
         self.flight: Flight | None = None
 
     def land(self) -> None:
@@ -170,6 +175,10 @@ class FlightControl:
 
     def abort(self) -> None:
         self.abort_requested = True
+
+    def kill(self) -> None:
+        """Cut the motors now (latched) and end the flight as ``killed``."""
+        self.kill_requested = True
 
 
 def stop_when(flight: Flight, control: FlightControl | None = None):
@@ -182,6 +191,12 @@ def stop_when(flight: Flight, control: FlightControl | None = None):
             return ended
         if safety.stop_reason is not None:
             return safety.stop_reason
+        if control is not None and control.kill_requested:
+            if control.killed_at is None:  # the motors stop from this tick; the log shows KILL_LOG_S of it
+                control.killed_at = t
+                kill_nodes(flight.nodes, t, "operator")
+            if t >= control.killed_at + KILL_LOG_S:
+                return KILLED
         if control is not None and control.abort_requested:
             return "aborted"
         return None

@@ -222,6 +222,10 @@ class MotorOutputNode(Node):
             self._pending.append(("disarm", self.output.disarm()))
         self._armed_cmd = bool(msg.armed)
 
+    def kill(self, t: float, by: str = "operator") -> None:
+        """The operator's kill (``vitlctl kill``, the GUI): the driver's kill, at once (latched; see ``MotorOutput``)."""
+        self.output.kill()
+
     def tick(self, t: float, bus: Bus) -> None:
         if not self._pending:
             return

@@ -1,17 +1,17 @@
 """The ``vitlctl`` command line (typer): the root app, where every command group is mounted.
 
 One module per group: ``flight`` (``fly``, ``config``), ``bench`` (``bench loop|dkf|accuracy|inference``),
-``soak``, ``report``, ``keys`` (``keys generate``), ``hw`` (``hw check``); ``common`` holds the helpers they share
-(argument split, config validation).  The renderers', GUI's and pose estimator's commands come from ``render/cli.py``, ``gui/cli.py`` and
-``perception/cli.py``.  Command modules import their heavy libraries inside the command bodies, so
-``vitlctl --help`` and ``vitlctl config`` stay fast.
+``soak``, ``report``, ``keys`` (``keys generate``), ``hw`` (``hw check``), ``kill``; ``common`` holds the
+helpers they share (argument split, config validation).  The renderers', GUI's and pose estimator's commands
+come from ``render/cli.py``, ``gui/cli.py`` and ``perception/cli.py``.  Command modules import their heavy
+libraries inside the command bodies, so ``vitlctl --help`` and ``vitlctl config`` stay fast.
 """
 
 from __future__ import annotations
 
 import typer
 
-from vitlctl.cli import bench, campaign, flight, hw, keys, report, soak
+from vitlctl.cli import bench, campaign, flight, hw, keys, kill, report, soak
 from vitlctl.config import ensure_registered
 from vitlctl.console import PASS_THROUGH
 
@@ -56,6 +56,7 @@ def _register_commands() -> None:
     app.command("report")(report.report)
     keys_app.command("generate", context_settings=PASS_THROUGH)(keys.keys_generate)
     hw_app.command("check", context_settings=PASS_THROUGH)(hw.hw_check)
+    app.command("kill", context_settings=PASS_THROUGH)(kill.kill)
 
 
 _register_subcommands()

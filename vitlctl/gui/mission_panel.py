@@ -67,6 +67,8 @@ class MissionPanel:
             self.start = gui.add_button("Start", hint="Fly the plan (simulated, paced to the wall clock)")
             self.land = gui.add_button("Land", hint="Finish the current move, hover, land there")
             self.abort = gui.add_button("Abort", color="red", hint="Stop the flight now")
+            self.kill = gui.add_button("Kill motors", color="red",
+                                       hint="Cut the motors now, wherever the vehicle is (latched); the flight ends")
             self.state = gui.add_markdown("mission state: **ready**")
         with gui.add_folder("Save plan", expand_by_default=False):
             self.save_name = gui.add_text(
@@ -80,6 +82,7 @@ class MissionPanel:
         self.start.on_click(lambda _: self.start_flight())
         self.land.on_click(lambda _: self.runner.land())
         self.abort.on_click(lambda _: self.runner.abort())
+        self.kill.on_click(lambda _: self.runner.kill())
         self.save.on_click(lambda _: self.save_plan())
         self.load_mission()
 
@@ -158,7 +161,8 @@ class MissionPanel:
             if r.state != "running":
                 self._note = ""
         self._phase = phase
-        for button, disabled in ((self.start, r.running), (self.land, not r.running), (self.abort, not r.running)):
+        for button, disabled in ((self.start, r.running), (self.land, not r.running), (self.abort, not r.running),
+                                 (self.kill, not r.running)):
             if button.disabled != disabled:  # every assignment is a message to each browser: only on change
                 button.disabled = disabled
         self._render_state()

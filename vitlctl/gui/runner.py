@@ -112,6 +112,13 @@ class FlightRunner:
             return True
         return False
 
+    def kill(self) -> bool:
+        """Cut the motors now (latched); the flight ends as killed (False when no flight runs)."""
+        if self.running and self._control is not None:
+            self._control.kill()
+            return True
+        return False
+
     def join(self, timeout_s: float | None = None) -> None:
         if self._thread is not None:
             self._thread.join(timeout_s)

@@ -34,6 +34,7 @@ class GeometricController(Node):
         self.desired: Desired | None = None
         self._zero4 = np.zeros(4)
         self._zero3 = np.zeros(3)
+        self.killed_at: float | None = None  # the operator's kill: rotors stopped from then on, whatever comes
 
     def on_message(self, topic: str, msg, t: float) -> None:
         if topic == "estimate":
@@ -53,9 +54,14 @@ class GeometricController(Node):
                                 np.array([1.0, 0.0, 0.0]), "hover")
         spare.tick(0.0, DiscardBus())
 
+    def kill(self, t: float, by: str = "operator") -> None:
+        """Cut the motors now and for the rest of the run (latched: nothing re-arms a killed controller)."""
+        if self.killed_at is None:
+            self.killed_at = t
+
     def tick(self, t: float, bus: Bus) -> None:
         est, des = self.estimate, self.desired
-        if est is None or des is None or des.phase in DISARMED_PHASES:
+        if self.killed_at is not None or est is None or des is None or des.phase in DISARMED_PHASES:
             self.integ[:] = 0.0
             r_c = np.eye(3) if est is None else est.R
             bus.publish("command", Command(t, 0.0, self._zero3, self._zero4, r_c, False))

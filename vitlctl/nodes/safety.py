@@ -24,10 +24,22 @@ from vitlctl.nodes.base import Bus, Node
 from vitlctl.summaries import SafetySummary
 
 STOP_REASONS = ("diverged", "tracking_lost")
+KILLED = "killed"  # the operator's kill (console or GUI): the motors were cut where the vehicle was
 # the events that end a flight (their kind is the stop reason): the mission's ends (complete, or landed by a
-# failsafe: landed_failsafe_<reason>) and the safety stops
-FLIGHT_ENDS = ("mission_complete", *FAILSAFE_STOPS.values(), *STOP_REASONS)
+# failsafe: landed_failsafe_<reason>), the safety stops and the kill
+FLIGHT_ENDS = ("mission_complete", *FAILSAFE_STOPS.values(), *STOP_REASONS, KILLED)
 DIVERGED_LIMIT = 1e3
+
+
+def kill_nodes(nodes, t: float, by: str) -> list[str]:
+    """The operator's kill: every node that drives the motors (``kill(t, by)``: the controller, a motor output)
+    latches its kill at once; returns their names.  Both runtimes call it."""
+    done = []
+    for n in nodes:
+        if callable(getattr(n, "kill", None)):
+            n.kill(t, by)
+            done.append(n.name)
+    return done
 
 
 def unsafe(state: State, desired_x: np.ndarray | None, abort_tracking_error_m: float) -> tuple[str, str] | None:

@@ -92,6 +92,7 @@ def run_nodes(spec: ProcessSpec) -> None:
     cycle the IMU clocks, as on the vehicle).  The process that runs the mission also ends the flight when the
     mission's last phase ends and takes the operator's Land."""
     from vitlctl.messages import Event
+    from vitlctl.nodes.safety import KILLED, kill_nodes
     from vitlctl.nodes.base import ticks_per_period
     from vitlctl.nodes.mission import MissionNode
 
@@ -120,6 +121,7 @@ def run_nodes(spec: ProcessSpec) -> None:
     queued: list = []  # (stamp, topic, msg, arrival) while catching up
     last_tick = None
     finished = False
+    killed: list[str] = []
     next_status = 0.0
 
     def tick(t: float, index: int) -> None:
@@ -198,7 +200,17 @@ def run_nodes(spec: ProcessSpec) -> None:
             bus.flush_due()
             k += 1
         now = clock.now()
-        if now >= next_status:
+        stop = False
+        for _topic, cm in control.drain():  # every turn: a kill acts within a tick
+            if cm.kind == "stop":
+                stop = True
+            elif cm.kind == "land" and mission is not None:  # the operator's Land: finish the move, hover, land
+                mission.request_land()
+            elif cm.kind == "kill" and not killed:
+                killed = kill_nodes(nodes, now, cm.detail)
+                if killed:
+                    bus.publish("events", Event(now, KILLED, f"motors cut ({cm.detail}): {', '.join(killed)}"))
+        if now >= next_status or stop:  # the last status goes out as it stops: its nodes' final summaries
             next_status = now + 1.0 / rt.status_rate_hz
             vals: dict = ({"imu_samples": ticks - gap_ticks, "deadline_misses_200hz": late, "imu_gap_ticks": gap_ticks}
                           if by_imu else {"ticks": ticks, "late_ticks": late, "caught_up_ticks": caught_up_ticks})
@@ -217,14 +229,8 @@ def run_nodes(spec: ProcessSpec) -> None:
             if spec.clock_offset_s:
                 vals["clock_offset_s"] = spec.clock_offset_s  # its machine's clock to the flight's (two machines)
             _status(pub, clock, name, vals)
-            stop = False
-            for _topic, cm in control.drain():
-                if cm.kind == "stop":
-                    stop = True
-                elif cm.kind == "land" and mission is not None:  # the operator's Land: finish the move, hover, land
-                    mission.request_land()
-            if stop:
-                break
+        if stop:
+            break
     ctx.destroy(linger=200)
 
 

@@ -218,8 +218,8 @@ class Supervisor:
         ctl = Publisher(ctx, self.eps[SUPERVISOR], keys)
         clock_server = None
         if "onboard" not in self.here:  # the vehicle's processes run elsewhere, on our clock: serve it
-            from vitlctl.hwcheck import clock_endpoint
             from vitlctl.runtime.clocksync import ClockServer
+            from vitlctl.runtime.wall import clock_endpoint
 
             clock_server = ClockServer(ctx, clock_endpoint(self.rt), clock=machine_time, keys=keys).start()
         status = Subscriber(ctx, [ep for n, ep in self.eps.items() if n != SUPERVISOR], ["status.", "events"], keys)
@@ -251,6 +251,7 @@ class Supervisor:
         lost: set[str] = set()  # dead and not restarted; the flight goes on without it
         prev_sigint = signal.getsignal(signal.SIGINT)
         interrupted = [False]
+        kill_sent = False
 
         def on_sigint(signum, frame):
             interrupted[0] = True
@@ -273,6 +274,10 @@ class Supervisor:
                     if interrupted[0]:
                         reason = "interrupted"
                     break
+                if control is not None and control.kill_requested and not kill_sent:
+                    kill_sent = True  # the flight computer cuts the motors and says killed: the flight ends there
+                    for _ in range(3):
+                        ctl.send("control", Event(now, "kill", "gui"))
                 if control is not None and control.land_requested:
                     control.land_requested = False
                     ctl.send("control", Event(now, "land", "operator"))
@@ -352,8 +357,8 @@ class Supervisor:
         until the offset converges (else refuse to start), start this machine's processes on the ground's clock,
         restart a dead instance, and stop when the ground says stop.  The offset goes on being measured: its track
         is ``clock.csv`` in the run folder, its summary the result's ``clock``."""
-        from vitlctl.hwcheck import clock_endpoint
         from vitlctl.messages import Event
+        from vitlctl.runtime.wall import clock_endpoint
         from vitlctl.nodes.safety import FLIGHT_ENDS
         from vitlctl.runtime.clocksync import ClockClient
         from vitlctl.transport import AuthContext, Subscriber, TransportError
@@ -489,7 +494,8 @@ class Supervisor:
         """Wait for every process's hello, then give them all the same t0."""
         from vitlctl.messages import Event
 
-        waiting = {p.name for p in self.procs}  # this machine's and, on two machines, the vehicle's
+        # the processes started here and, on two machines, the vehicle's (a benchmark starts only some)
+        waiting = set(self.children) | {p.name for p in self.procs if p.role.machine not in self.here}
         deadline = time.monotonic() + 120.0
         while waiting and time.monotonic() < deadline:
             for topic, msg in status.drain():

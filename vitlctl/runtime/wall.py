@@ -73,6 +73,17 @@ def host_problem(host: str) -> str | None:
     return f"cannot bind {host} ({exc.strerror})"
 
 
+def clock_endpoint(cfg: RealtimeRuntimeConfig) -> str:
+    """Where the ground's clock service listens (two machines, ``vitlctl hw check``): ``base_port - 1``."""
+    return f"tcp://{cfg.ground_host}:{cfg.base_port - 1}"
+
+
+def kill_endpoint(cfg: RealtimeRuntimeConfig) -> str:
+    """Where ``vitlctl kill`` publishes the kill: ``base_port - 2`` on the ground host.  Every process listens to
+    it beside the supervisor, so a kill reaches the flight computer whatever the supervisor is doing."""
+    return f"tcp://{cfg.ground_host}:{cfg.base_port - 2}"
+
+
 def local_machines(cfg: RealtimeRuntimeConfig) -> tuple[str, ...]:
     """The machines whose processes this command starts (``runtime.roles``; none given: both)."""
     return tuple(cfg.roles) or ("ground", "onboard")
@@ -246,9 +257,12 @@ def _child_setup(spec: ProcessSpec, hwm: int = 0):
     set_clock_offset(spec.clock_offset_s)
     _set_priority(spec)
     ctx = AuthContext()
-    keys = _keys(spec.config.runtime, spec.name, spec.endpoints)
+    rt = spec.config.runtime
+    keys = _keys(rt, spec.name, spec.endpoints)
+    if keys is not None:
+        keys.servers[kill_endpoint(rt)] = SUPERVISOR  # `vitlctl kill` speaks as the supervisor (the operator's)
     pub = Publisher(ctx, spec.endpoints[spec.name], keys, hwm=hwm or DEFAULT_HWM)
-    control = Subscriber(ctx, [spec.endpoints[SUPERVISOR]], ["control"], keys)
+    control = Subscriber(ctx, [spec.endpoints[SUPERVISOR], kill_endpoint(rt)], ["control"], keys)
     return ctx, pub, control, keys
 
 
@@ -300,3 +314,24 @@ def free_base_port(span: int = 21) -> int:
             for s in socks:
                 s.close()
     raise RuntimeError("no free range of ports on 127.0.0.1")
+
+
+def send_kill(cfg: RealtimeRuntimeConfig, for_s: float = 2.0, by: str = "console") -> int:
+    """Publish the kill at ``kill_endpoint`` every 50 ms for ``for_s`` (a subscriber reconnects within 0.1 s);
+    returns how many went out.  Speaks as the supervisor where the run has CURVE keys.  A port held by another
+    ``vitlctl kill`` is a one-line ``TransportError``."""
+    from vitlctl.messages import Event
+    from vitlctl.transport import AuthContext, Publisher
+
+    ctx = AuthContext()
+    try:
+        pub = Publisher(ctx, kill_endpoint(cfg), _keys(cfg, SUPERVISOR))
+        sent = 0
+        end = time.monotonic() + for_s
+        while time.monotonic() < end:
+            pub.send("control", Event(-1.0, "kill", by))
+            sent += 1
+            time.sleep(0.05)
+        return sent
+    finally:
+        ctx.destroy(linger=200)
