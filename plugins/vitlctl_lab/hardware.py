@@ -19,6 +19,25 @@ log = logging.getLogger(__name__)
 CRC_ERROR_MAX = 0.01  # share of a VN-100's frames that may fail their CRC in the check (a bad cable beyond it)
 
 
+def _reason(exc: BaseException) -> str:
+    """A device's failure as its line says it: the first line of its message, or the exception's name."""
+    text = str(exc)
+    return text.splitlines()[0] if text else type(exc).__name__
+
+
+def _record(device: str, source: str, driver, duration_s: float):
+    """Start a queueing driver, let it run ``duration_s``, close it: ``(samples, counts, None)``, or
+    ``(None, None, failed line)`` where it could not start or stopped with an error."""
+    try:
+        driver.start()
+        time.sleep(duration_s)
+        return list(driver.queue), driver.counts(), None
+    except Exception as exc:  # noqa: BLE001 - the device's one-line reason is the line
+        return None, None, failed(device, source, _reason(exc))
+    finally:
+        driver.close()
+
+
 class LabHardware:
     """Builds the lab's device nodes (nothing opens before ``warm_up`` or the first tick)."""
 
@@ -54,16 +73,9 @@ def check_imu(icfg, duration_s: float) -> DeviceCheck:
     from vitlctl_lab.imu_vn100 import Vn100Driver
 
     source = f"VN-100 on {icfg.port} at {icfg.baud}"
-    driver = Vn100Driver(icfg)
-    try:
-        driver.start()
-        time.sleep(duration_s)
-        samples = list(driver.queue)
-        counts = driver.counts()
-    except Exception as exc:  # noqa: BLE001 - the device's one-line reason is the line
-        return failed("imu", source, str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
-    finally:
-        driver.close()
+    samples, counts, bad = _record("imu", source, Vn100Driver(icfg), duration_s)
+    if bad is not None:
+        return bad
     frames = max(1, counts["frames"] + counts["crc_errors"])
     errors = (f"{counts['crc_errors']} CRC errors in {frames} frames" if counts["crc_errors"] > CRC_ERROR_MAX * frames
               else "")
@@ -85,7 +97,7 @@ def check_motors(mcfg, cfg, duration_s: float) -> DeviceCheck:
         out = mavlink_motor_output(mcfg, Quadrotor(cfg.vehicle)).output
         out.start()
     except Exception as exc:  # noqa: BLE001
-        return failed("motors", source, str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
+        return failed("motors", source, _reason(exc))
     try:
         hb0 = out.status().counters.get("heartbeats_received", 0)
         t0 = time.monotonic()
@@ -105,16 +117,9 @@ def check_mocap(mcfg, duration_s: float) -> DeviceCheck:
     from vitlctl_lab.mocap import MocapDriver
 
     source = f"{mcfg.type} {mcfg.hostname}".strip() if mcfg.type not in ("mock", "recorded") else mcfg.type
-    driver = MocapDriver(mcfg)
-    try:
-        driver.start()
-        time.sleep(duration_s)
-        poses = list(driver.queue)
-        counts = driver.counts()
-    except Exception as exc:  # noqa: BLE001
-        return failed("mocap", source, str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
-    finally:
-        driver.close()
+    poses, counts, bad = _record("mocap", source, MocapDriver(mcfg), duration_s)
+    if bad is not None:
+        return bad
     row = judge_mocap([p.t_host for p in poses], np.array([p.p for p in poses]).reshape(-1, 3), mcfg.rate_hz, source,
                       body=mcfg.rigid_body, bodies_seen=list(counts["bodies"]), dropouts=int(counts["dropouts"]),
                       latency_ms=None if mcfg.type == "recorded" else 1e3 * mcfg.latency_s)
@@ -140,7 +145,7 @@ def check_camera(ccfg, duration_s: float) -> DeviceCheck:
             time.sleep(0.25 / ccfg.rate_hz)
         counts = cam.counts()
     except Exception as exc:  # noqa: BLE001
-        return failed("camera", source, str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
+        return failed("camera", source, _reason(exc))
     finally:
         cam.close()
     return judge_camera(stamps, shape, ccfg.rate_hz, source, errors=int(counts["failed_reads"]),
