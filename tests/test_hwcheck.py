@@ -178,3 +178,18 @@ def test_hw_check_hardware_lab_against_the_emulators(cli, tmp_path):
     assert list(rows) == ["imu", "motors", "mocap", "link"] and not rows["mocap"]["ok"]
     assert "no body 'ghost'" in rows["mocap"]["detail"] and "ship, vitl" in rows["mocap"]["detail"]
     assert "3/4 devices pass; failed: mocap" in r.stdout
+
+
+def test_a_failing_preflight_starts_nothing_and_says_why_in_one_line(cli, tmp_path):
+    """``run.preflight=true``: a real-time flight checks this machine's devices first; a failure is one line naming
+    each failed device, exit 1, and no process starts (so nothing can arm)."""
+    from conftest import free_base_port
+
+    run = tmp_path / "run"
+    r = cli("fly", "+mission=hover", "perception=oracle", "runtime=realtime", "run.preflight=true",
+            "hardware.imu.gyro_bias_init_std=0.1", f"runtime.base_port={free_base_port()}", f"hydra.run.dir={run}")
+    assert r.returncode == 1, r.stdout + r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: preflight: imu: gyro bias ") and \
+        lines[0].endswith("nothing was started"), r.stderr
+    assert not (run / "flight.mcap").exists() and "Traceback" not in r.stderr

@@ -73,7 +73,7 @@ def test_vitlctl_kill_reaches_a_realtime_flight_whatever_its_supervisor_does(tmp
     monkeypatch.setenv("VITLCTL_TEST_MARK", "realtime")
     base = free_base_port() + 2  # the kill endpoint is base_port - 2: inside the free range
     typed = validate(compose([*HOVER, "runtime=realtime", "runtime.show_status=false", "perception.inference_s=0.2",
-                              f"runtime.base_port={base}"]))
+                              f"runtime.base_port={base}", "run.preflight=true"]))
     in_air = threading.Event()
 
     def watch(topic, msg, t):
@@ -98,6 +98,7 @@ def test_vitlctl_kill_reaches_a_realtime_flight_whatever_its_supervisor_does(tmp
     assert r.returncode == 0 and "kill sent" in r.stdout and f":{base - 2}" in r.stdout, r.stdout + r.stderr
     t_kill = out["t_kill"]
     assert m["stop_reason"] == "killed", m["stop_reason"]
+    assert [(d["device"], d["ok"]) for d in m["preflight"]] == [("imu", True), ("mocap", True), ("camera", True)]
     log = read_topics(tmp_path / "flight.mcap", ["command", "events"])
     ev = [(t, k, d) for t, k, d in zip(log["events"]["t"], log["events"]["kind"], log["events"]["detail"]) if k == "killed"]
     assert len(ev) == 1 and ev[0][2] == "motors cut (console): controller", ev

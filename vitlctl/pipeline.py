@@ -400,16 +400,37 @@ def run_flight_realtime(typed: VitlConfig, out_dir: Path, kill_instance_at: tupl
     build_flight(typed)  # every config error surfaces here, before a process starts
     check_endpoints(typed.runtime, processes(load_graph(typed.run.pipeline), typed))  # hosts, CURVE keys, ports
     console = Console() if typed.runtime.show_status else None
+    preflight = run_preflight(typed, console) if typed.run.preflight else None
     wall0 = time.perf_counter()
     info = Supervisor(typed, out_dir, console).run(kill_instance_at=kill_instance_at, taps=taps, control=control)
     wall = time.perf_counter() - wall0
     if "ground" not in local_machines(typed.runtime):  # the vehicle's side: the log and the figures are the ground's
         metrics = onboard_metrics(info, wall)
-        (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
-        return FlightResult(metrics, out_dir, {})
-    metrics = realtime_metrics(typed, out_dir, info, wall)
+    else:
+        metrics = realtime_metrics(typed, out_dir, info, wall)
+    if preflight is not None:
+        metrics["preflight"] = [r.as_dict() for r in preflight]
     (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
     return FlightResult(metrics, out_dir, {})
+
+
+def run_preflight(typed: VitlConfig, console=None):
+    """The preflight check of a real-time flight (``run.preflight``): every device of this machine's share
+    (``runtime.roles``) measured for ``run.preflight_s``; a ``StartError`` naming each failed line, before any
+    process starts.  The link is checked by the flight itself (the vehicle's side waits for the clock)."""
+    from vitlctl.config import target_of
+    from vitlctl.runtime.supervisor import StartError
+    from vitlctl.runtime.wall import local_machines
+
+    here = local_machines(typed.runtime)
+    role = "both" if len(here) == 2 else here[0]
+    rows = list(target_of(typed.hardware).checks(typed, typed.run.preflight_s, role))
+    bad = [f"{r.device}: {r.detail}" for r in rows if not r.ok]
+    if bad:
+        raise StartError(f"preflight: {'; '.join(bad)} (vitlctl hw check for the whole table); nothing was started")
+    if console is not None:
+        console.print(f"preflight: {', '.join(r.device for r in rows)} pass", highlight=False)
+    return rows
 
 
 def onboard_metrics(info, wall_s: float) -> dict:

@@ -22,6 +22,10 @@ class RunConfig:
     progress_log_s: float = fld(10.0, "where the output is not a terminal (a log, a pipe): one progress line this "
                                       "often, of wall time (0: none)", unit="s", ge=0)
     viz_rate_hz: float = fld(50.0, "rate of the Foxglove pose/transform views of truth and estimate (0: off)", unit="Hz", ge=0)
+    preflight: bool = fld(False, "a real-time flight checks every device of this machine first (vitlctl hw check, "
+                                 "run.preflight_s each) and starts nothing, so nothing can arm, unless all pass; "
+                                 "the lines go to metrics.json (preflight)")
+    preflight_s: float = fld(1.0, "how long the preflight check measures each device", unit="s", gt=0, le=60)
     abort_tracking_error_m: float = fld(
         3.0, "stop the flight as 'tracking_lost' when the vehicle is this far from its desired position (0: never)",
         unit="m", ge=0)
