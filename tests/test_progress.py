@@ -124,6 +124,9 @@ def test_closing_lines_name_the_run_folder_and_the_commands_that_read_it(tmp_pat
                          "  vitlctl report 'runs/my run'        # the table and the paper's figures, from the log",
                          "  vitlctl gui --replay 'runs/my run'  # play the flight back in the browser"]
     assert closing_lines(m, run, next_commands=False) == lines[:2]  # a sweep's job: its folder only
+    rt = {**m, "duration_s": 23.2, "wall_s": 30.03, "processes": {"fc": {}}}  # a real-time flight's metrics
+    assert closing_lines(rt, run)[0] == ("23.2 s flown in real time (30.03 s with the start and the stop), "
+                                         "stop: mission_complete")
 
 
 def test_progress_is_off_with_run_progress_false_and_its_period_is_checked():

@@ -79,9 +79,13 @@ def closing_lines(m: dict, out_dir: Path, next_commands: bool = True) -> list[st
     """What a flight prints last: how long it took, why it stopped, its run folder and, where it has a log, the
     commands that read it (the report; the GUI's replay)."""
     folder = _shown(Path(out_dir))
-    lines = [f"{m['duration_s']:.1f} s simulated in {m['wall_s']:.2f} s ({real_time_factor(m['real_time_factor'])} "
-             f"real time), stop: {m['stop_reason']}",
-             f"run folder: {folder}"]
+    if "processes" in m:  # real time: flown on the wall clock, the rest of the wall time is the start and the stop
+        first = f"{m['duration_s']:.1f} s flown in real time ({m['wall_s']:.2f} s with the start and the stop), " \
+                f"stop: {m['stop_reason']}"
+    else:
+        first = (f"{m['duration_s']:.1f} s simulated in {m['wall_s']:.2f} s ({real_time_factor(m['real_time_factor'])} "
+                 f"real time), stop: {m['stop_reason']}")
+    lines = [first, f"run folder: {folder}"]
     if next_commands and (Path(out_dir) / "flight.mcap").is_file():
         q = shlex.quote(folder)
         report, replay = f"vitlctl report {q}", f"vitlctl gui --replay {q}"
