@@ -204,16 +204,19 @@ def link_check(rt, duration_s: float, role: str, server_clock=None, fc: str = "f
         ctx.destroy(linger=0)
 
 
-def run_checks(cfg, duration_s: float, role: str = "both", server_clock=None) -> list[DeviceCheck]:
-    """Every device of ``cfg.hardware`` that sits on ``role``'s machine (``both``: one machine), then the link."""
-    from vitlctl.config import target_of
+def device_checks(cfg, duration_s: float, role: str) -> list[DeviceCheck]:
+    """The hardware option's own lines (``checks()`` of its class) for ``role``'s machine, without the link."""
+    from vitlctl.config import ConfigError, target_of
 
     hardware = target_of(cfg.hardware)
     if not hasattr(hardware, "checks"):
-        from vitlctl.config import ConfigError
-
         raise ConfigError(f"hardware: {hardware.__module__}.{hardware.__name__} has no checks() for vitlctl hw check")
-    out = list(hardware.checks(cfg, duration_s, role))
+    return list(hardware.checks(cfg, duration_s, role))
+
+
+def run_checks(cfg, duration_s: float, role: str = "both", server_clock=None) -> list[DeviceCheck]:
+    """Every device of ``cfg.hardware`` that sits on ``role``'s machine (``both``: one machine), then the link."""
+    out = device_checks(cfg, duration_s, role)
     link = link_check(cfg.runtime, duration_s, role, server_clock)
     if link is not None:
         out.append(link)

@@ -418,13 +418,12 @@ def run_preflight(typed: VitlConfig, console=None):
     """The preflight check of a real-time flight (``run.preflight``): every device of this machine's share
     (``runtime.roles``) measured for ``run.preflight_s``; a ``StartError`` naming each failed line, before any
     process starts.  The link is checked by the flight itself (the vehicle's side waits for the clock)."""
-    from vitlctl.config import target_of
+    from vitlctl.hwcheck import device_checks
     from vitlctl.runtime.supervisor import StartError
     from vitlctl.runtime.wall import local_machines
 
     here = local_machines(typed.runtime)
-    role = "both" if len(here) == 2 else here[0]
-    rows = list(target_of(typed.hardware).checks(typed, typed.run.preflight_s, role))
+    rows = device_checks(typed, typed.run.preflight_s, "both" if len(here) == 2 else here[0])
     bad = [f"{r.device}: {r.detail}" for r in rows if not r.ok]
     if bad:
         raise StartError(f"preflight: {'; '.join(bad)} (vitlctl hw check for the whole table); nothing was started")

@@ -281,6 +281,20 @@ def secure(sock: zmq.Socket, endpoint: str, keys: CurveKeys | None, server: bool
         sock.curve_serverkey = keys.server_public(endpoint)
 
 
+def attach(sock: zmq.Socket, endpoint: str, keys: CurveKeys | None, server: bool) -> None:
+    """Secure ``sock`` (``secure``) and bind it (``server``) or connect it to ``endpoint``; on failure the socket is
+    closed and the reason is one ``TransportError`` line naming the endpoint."""
+    try:
+        secure(sock, endpoint, keys, server=server)
+        sock.bind(endpoint) if server else sock.connect(endpoint)
+    except zmq.ZMQError as exc:
+        sock.close()
+        raise TransportError(f"{endpoint}: cannot {'bind' if server else 'connect'} ({exc})") from None
+    except TransportError:
+        sock.close()
+        raise
+
+
 class Publisher:
     """One bound PUB socket; each message carries this publisher's id and its count on its topic (``seq_frame``).
 
@@ -294,11 +308,7 @@ class Publisher:
         self.sock = ctx.socket(zmq.PUB)
         self.sock.setsockopt(zmq.SNDHWM, hwm)
         self.sock.setsockopt(zmq.LINGER, 1000)
-        secure(self.sock, endpoint, keys, server=True)
-        try:
-            self.sock.bind(endpoint)
-        except zmq.ZMQError as exc:
-            raise TransportError(f"{endpoint}: cannot bind ({exc})") from None
+        attach(self.sock, endpoint, keys, server=True)
         self.endpoint = endpoint
         self.sent = 0
 

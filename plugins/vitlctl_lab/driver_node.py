@@ -25,16 +25,14 @@ class DriverNode(Node):
     topic = ""
     what = ""  # the device, for the one error line in the log
 
-    def __init__(self, driver, dt_s: float, *, clock=time.monotonic):
+    def __init__(self, driver, dt_s: float, message, *, clock=time.monotonic):
         self.driver = driver
+        self.message = message
         self.period_s = dt_s
         self.clock = clock
         self.t0 = math.inf  # host monotonic time of the run's t = 0, as measured
         self.published = self.before_start = 0
         self._error_logged = False
-
-    def message(self, sample, t_run: float):
-        raise NotImplementedError
 
     def warm_up(self) -> None:
         """Open the device (before the run's clock starts)."""

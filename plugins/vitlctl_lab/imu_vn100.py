@@ -367,15 +367,9 @@ class Vn100Node(DriverNode):
     publishes = ("imu",)
 
     def __init__(self, cfg: Vn100Config, dt_s: float, *, clock=time.monotonic):
-        super().__init__(Vn100Driver(cfg, clock=clock), dt_s, clock=clock)
+        super().__init__(Vn100Driver(cfg, clock=clock), dt_s, lambda s, t_run: ImuSample(t_run, s.gyro, s.accel),
+                         clock=clock)
         self.cfg = cfg
-
-    @property
-    def samples(self) -> int:
-        return self.published
-
-    def message(self, sample: BodySample, t_run: float) -> ImuSample:
-        return ImuSample(t_run, sample.gyro, sample.accel)
 
     def summary(self) -> dict:
         """What ``metrics.json`` reports under ``nodes.imu`` (``samples``: those published)."""

@@ -399,8 +399,5 @@ class MocapNode(DriverNode):
     publishes = ("mocap",)
 
     def __init__(self, cfg: MocapConfig, dt_s: float, *, clock=time.monotonic):
-        super().__init__(MocapDriver(cfg, clock=clock), dt_s, clock=clock)
+        super().__init__(MocapDriver(cfg, clock=clock), dt_s, lambda s, t_run: MocapPose(t_run, s.p, s.R), clock=clock)
         self.cfg = cfg
-
-    def message(self, sample: MarkerPose, t_run: float) -> MocapPose:
-        return MocapPose(t_run, sample.p, sample.R)

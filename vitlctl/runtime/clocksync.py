@@ -37,7 +37,7 @@ from collections.abc import Callable
 import zmq
 
 from vitlctl.core.clocksync import ClockOffsetFilter
-from vitlctl.transport import CurveKeys, TransportError, secure
+from vitlctl.transport import CurveKeys, attach
 
 REQUEST = struct.Struct("<Qd")  # sequence number, t1 (client clock)
 REPLY = struct.Struct("<Qd8sdd")  # sequence number, t1 echoed, server id, t2, t3 (server clock)
@@ -74,15 +74,7 @@ class ClockServer:
             raise RuntimeError(f"clock server on {self.endpoint} is already running")
         sock = self.ctx.socket(zmq.ROUTER)
         sock.setsockopt(zmq.LINGER, 0)
-        try:
-            secure(sock, self.endpoint, self.keys, server=True)
-            sock.bind(self.endpoint)
-        except zmq.ZMQError as exc:
-            sock.close()
-            raise TransportError(f"{self.endpoint}: cannot bind ({exc})") from None
-        except TransportError:
-            sock.close()
-            raise
+        attach(sock, self.endpoint, self.keys, server=True)
         self.endpoint = sock.last_endpoint.decode()
         self._stop.clear()
         # the socket moves to the thread here (thread start is a full barrier); only that thread uses it from now
@@ -160,15 +152,7 @@ class ClockClient:
     def _socket(self) -> zmq.Socket:
         sock = self.ctx.socket(zmq.DEALER)
         sock.setsockopt(zmq.LINGER, 0)  # closing drops what is queued: an old request must not reach a new server
-        try:
-            secure(sock, self.endpoint, self.keys, server=False)
-            sock.connect(self.endpoint)
-        except zmq.ZMQError as exc:
-            sock.close()
-            raise TransportError(f"{self.endpoint}: cannot connect ({exc})") from None
-        except TransportError:
-            sock.close()
-            raise
+        attach(sock, self.endpoint, self.keys, server=False)
         return sock
 
     def start(self) -> ClockClient:

@@ -410,6 +410,9 @@ class Supervisor:
                 ch.spec.clock_offset_s = offset
                 self._start(ch)
             next_log = time.monotonic() + 1.0
+
+            def flight_t() -> float:  # the flight's time on the ground's clock; -1 before the start
+                return -1.0 if t0 is None else time.monotonic() + offset - t0
             while True:
                 for _topic, msg in control.drain():
                     if msg.kind == "start":
@@ -423,7 +426,7 @@ class Supervisor:
                         reason = msg.kind
                 if time.monotonic() >= next_log:
                     next_log += 1.0
-                    log_clock(time.monotonic() + offset - t0 if t0 is not None else -1.0)
+                    log_clock(flight_t())
                 alive = [n for n, ch in self.children.items() if ch.proc.is_alive()]
                 if not alive:
                     break
@@ -438,12 +441,12 @@ class Supervisor:
                     if runs == "instance" and t0 is not None and ch.restarts < self.rt.max_restarts:
                         ch.restarts += 1
                         ch.spec.t0 = t0
-                        self.events.append((time.monotonic() + offset - t0, "restart",
+                        self.events.append((flight_t(), "restart",
                                             f"{name} exited with code {ch.proc.exitcode}; restart {ch.restarts}"))
                         self._start(ch)
                     else:
                         lost.add(name)
-                        self.events.append((-1.0 if t0 is None else time.monotonic() + offset - t0, "process_lost",
+                        self.events.append((flight_t(), "process_lost",
                                             f"{name} exited with code {ch.proc.exitcode}"))
                 time.sleep(0.05)
         finally:
