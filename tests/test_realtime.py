@@ -262,7 +262,9 @@ def test_realtime_flight_feeds_taps_and_obeys_the_operators_land(tmp_path, monke
     assert any(e.kind == "land_requested" for e in events)
     # the tap saw the stream the recorder logged: 200 Hz truth, 5 Hz fixes, rendered frames
     assert seen["truth"] > 0.9 * 200 * m["duration_s"]
-    assert 0.8 * 5 * m["duration_s"] - 5 < seen["fix"] <= 5 * m["duration_s"] + 2
+    # a fix per rendered frame at most; the grid runs on while the stop reaches every process, as in the test above
+    tm = m["timing"]
+    assert 0.8 * 5 * m["duration_s"] - 5 < seen["fix"] <= tm["frames_rendered"] <= tm["grid_slots"] <= 5 * (m["duration_s"] + 1)
     assert buffer.latest_image is not None and buffer.latest_image[0].pixels.shape == (480, 640, 3)
     assert vitlctl_children() == []
 

@@ -103,8 +103,10 @@ def test_a_flight_on_two_machines_with_their_clocks_apart_flies_as_on_one(two_ma
           f"{gm['estimation']['position']['mae']:.4f} vs {ref['estimation']['position']['mae']:.4f} m, ctl MAE "
           f"{gm['control']['position']['mae']:.4f} vs {ref['control']['position']['mae']:.4f} m; fixes "
           f"{gm['consistency']['fixes_applied']} vs {ref['consistency']['fixes_applied']}")
-    for k in ("delay_mean_s", "delay_p50_s"):  # capture on the ground to the flight computer, on its clock
-        assert abs(t2[k] - t1[k]) < 0.005, (k, t2[k], t1[k])
+    # capture on the ground to the flight computer, on its clock: an offset left unapplied shows as 0.3 s here; two
+    # runs on two loaded cores (the two-machine one has a second supervisor and the clock service) differ by 2-6 ms
+    for k in ("delay_mean_s", "delay_p50_s"):
+        assert abs(t2[k] - t1[k]) < 0.015, (k, t2[k], t1[k])
     n2, n1 = gm["consistency"]["fixes_applied"], ref["consistency"]["fixes_applied"]
     assert n2 >= 0.9 * n1, (n2, n1)
     for part in ("estimation", "control"):
