@@ -34,15 +34,15 @@ def test_every_option_composes_and_builds(group, option):
     assert flight.trajectory.duration_s > 0
 
 
-def test_the_lab_hardware_composes_and_says_what_a_flight_on_it_lacks():
-    """``hardware=lab`` validates once the capture server's address is set (no default address exists), and the
-    flight graph, which flies a simulated plant, refuses it in one line: the lab's graph is still to come."""
+def test_the_lab_hardware_composes_into_its_own_graph():
+    """``hardware=lab`` validates once the capture server's address is set (no default address exists) and builds
+    the lab's graph (pipelines/vitl_lab.yaml), where the devices stand in for the simulated plant."""
     with pytest.raises(ConfigError, match="^hardware.mocap.hostname: type vicon needs the address of its capture "):
         validate(compose(["hardware=lab"]))
     typed = validate(compose(["hardware=lab", "hardware.mocap.hostname=192.0.2.10"]))  # TEST-NET-1, never routed
     assert typed.hardware.imu.rate_hz == 200.0 and typed.hardware.mocap.rigid_body == "vitl"
-    with pytest.raises(ConfigError, match=r"builds no node 'plant' \(it builds imu, motors, vicon\)"):
-        build_flight(typed)
+    assert [n.name for n in build_flight(typed).nodes] == ["vicon", "plant", "imu", "perception", "mission", "estimator",
+                                                           "failsafe", "controller", "motors", "safety", "recorder"]
 
 
 @pytest.mark.parametrize(

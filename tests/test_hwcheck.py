@@ -157,7 +157,7 @@ def test_hw_check_hardware_lab_against_the_emulators(cli, tmp_path):
                 f"runtime.base_port={free_base_port() + 1}", f"hardware.imu.port={imu.port}",
                 f"hardware.motors.connection=udpout:127.0.0.1:{ap.port}", "hardware.mocap.type=mock",
                 'hardware.mocap.mock_bodies="vitl(1.0,2.0,0.1,1,0,0,0);ship(0,0,0,1,0,0,0)"',
-                "hardware.mocap.rate_hz=100", "hardware.use_camera=true", f"hardware.camera.source={video}",
+                "hardware.mocap.rate_hz=100", "hardware.mocap.rate_tol=0.15", "hardware.use_camera=true", f"hardware.camera.source={video}",
                 "hardware.camera.rate_hz=25", "hardware.camera.loop=true"]
         r = cli(*args)
         assert r.returncode == 0, r.stdout + r.stderr

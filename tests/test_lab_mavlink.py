@@ -250,25 +250,37 @@ def test_heartbeats_both_ways(session):
 
 def test_setpoints_stream_at_the_command_rate_with_converted_values(session):
     emu, out = session()
+    stop_arming = threading.Event()
 
-    def make(k, t):  # yaw ramp and roll, thrust ramp, the last 5 not armed
-        return cmd(t, thrust=10.0 + 0.4 * k, r=so3.from_rpy(deg(5), 0.0, deg(2 * k)), armed=k < 45)
+    def make(k, t):  # yaw ramp and roll, thrust ramp; armed until told
+        return cmd(t, thrust=10.0 + 0.4 * k, r=so3.from_rpy(deg(5), 0.0, deg(2 * k)), armed=not stop_arming.is_set())
 
     with Streamer(out, 0.01, make) as s:
-        time.sleep(0.5)
+        time.sleep(0.35)  # the stream the autopilot wants before OFFBOARD (0.3 s here)
+        assert out.arm().result(3.0).ok
+        t_armed = time.monotonic()
+        time.sleep(0.3)
+        stop_arming.set()
+        time.sleep(0.1)
     wait_for(lambda: len(emu.attitude_setpoints()) >= len(s.sent), 0.2)
     got = emu.attitude_setpoints()
-    assert 45 <= len(s.sent) <= 52  # 100 Hz for 0.5 s, on a shared CPU
+    assert 65 <= len(s.sent) <= 78  # 100 Hz for 0.75 s, on a shared CPU
     assert len(got) == len(s.sent) == out.status().counters["setpoints_sent"]
     rate = (len(got) - 1) / (got[-1].t_rx - got[0].t_rx)
     assert 80.0 < rate < 120.0
+    t_arm_rx = emu.commands(ARM_DISARM)[0].t_rx
     sent = {int(round(c.t * 1e3)): c for c in s.sent}
+    live = 0
     for sp in got:
         c = sent[sp.time_boot_ms]
         np.testing.assert_allclose(sp.q, attitude_quaternion(c.R_c), atol=1e-6)  # float32 on the wire
-        want = normalised_thrust(c.thrust, MAX_THRUST) if c.armed else 0.0
-        assert sp.thrust == pytest.approx(want, abs=1e-6) and sp.type_mask == 7
-    assert got[44].thrust == pytest.approx((10.0 + 0.4 * 44) / MAX_THRUST, abs=1e-6) and got[-1].thrust == 0.0
+        assert sp.type_mask == 7
+        if sp.t_rx < t_arm_rx or not c.armed:  # thrust 0 until the autopilot accepted our arm, and once not armed
+            assert sp.thrust == 0.0
+        elif sp.t_rx > t_armed + 0.005:
+            assert sp.thrust == pytest.approx(normalised_thrust(c.thrust, MAX_THRUST), abs=1e-6)
+            live += 1
+    assert live >= 20 and got[-1].thrust == 0.0
     # thrust 10 + 0.4 k N reaches 50.1 N at k = 100: none clipped here
     assert out.status().counters.get("thrust_clipped", 0) == 0
 
@@ -421,11 +433,16 @@ def test_node_arms_and_disarms_with_command_armed(session):
 def test_actuator_setpoints_carry_normalised_rotor_speeds_in_px4_order(session):
     emu, out = session(setpoint="actuators")
     w = [460.0, 920.0, 0.0, 1000.0]  # front, left, back, right
+    with Streamer(out, 0.01, lambda k, t: cmd(t, w=w)):  # the stream before OFFBOARD: motors at 0, not yet armed
+        time.sleep(0.35)
+        assert out.arm().result(3.0).ok
+    before = emu.actuator_setpoints()
+    assert len(before) > 30 and not before[0].controls.any()
     for k in range(5):
-        out.send(cmd(k * 0.01, w=w, armed=k < 4), k * 0.01)
-    assert wait_for(lambda: len(emu.actuator_setpoints()) == 5, 0.5) < 0.5
-    got = emu.actuator_setpoints()
-    assert [sp.time_usec for sp in got] == [0, 10000, 20000, 30000, 40000] and {sp.group for sp in got} == {0}
+        out.send(cmd(1.0 + k * 0.01, w=w, armed=k < 4), 1.0 + k * 0.01)
+    assert wait_for(lambda: len(emu.actuator_setpoints()) == len(before) + 5, 0.5) < 0.5
+    got = emu.actuator_setpoints()[len(before):]
+    assert [sp.time_usec for sp in got] == [1000000, 1010000, 1020000, 1030000, 1040000] and {sp.group for sp in got} == {0}
     for sp in got[:4]:
         np.testing.assert_allclose(sp.controls, [1.0, 1.0, 0.5, 0.0, 0, 0, 0, 0], atol=1e-7)
     np.testing.assert_allclose(got[4].controls, np.zeros(8))  # not armed: motors at 0

@@ -31,10 +31,10 @@ from vitlctl.transport import (
 @pytest.fixture(scope="module")
 def realtime():
     """The default real-time config and the processes its graph names."""
-    from vitlctl.graph import load_graph, processes
+    from vitlctl.graph import flight_graph, processes
 
     typed = validate(compose(["runtime=realtime"]))
-    return typed, processes(load_graph(typed.run.pipeline), typed)
+    return typed, processes(flight_graph(typed), typed)
 
 
 def _pair(tmp_path, names=("plant", "fc")):

@@ -154,11 +154,11 @@ def fly_scenario(name: str, seed: int, base: list[str], out_dir: str, runtime: s
     left = len(mp.active_children())
     if runtime == "realtime":
         from vitlctl.config import validate
-        from vitlctl.graph import load_graph, processes
+        from vitlctl.graph import flight_graph, processes
         from vitlctl.runtime.wall import ports_in_use
 
         typed = validate(cfg)
-        left += len(ports_in_use(typed.runtime, processes(load_graph(typed.run.pipeline), typed)))
+        left += len(ports_in_use(typed.runtime, processes(flight_graph(typed), typed)))
     detect = (float(fs["t_s"]) - at) if fs.get("fired") else None
     _extra, stops, must = EXPECTED[name]
     why = []

@@ -113,6 +113,17 @@ def load_graph(name: str = "vitl") -> Graph:
     return graph
 
 
+def graph_name(cfg) -> str:
+    """The flight graph ``cfg`` flies: ``run.pipeline``, else its hardware option's (the class's ``pipeline``;
+    ``vitl`` where it names none)."""
+    return cfg.run.pipeline or getattr(target_of(cfg.hardware), "pipeline", "vitl")
+
+
+def flight_graph(cfg) -> Graph:
+    """``load_graph(graph_name(cfg))``."""
+    return load_graph(graph_name(cfg))
+
+
 def check_graph(graph: Graph, built: dict[str, Node]) -> list[Node]:
     """Nodes in graph order, after checking names and that every input has a producer."""
     names = [n.name for n in graph.nodes]

@@ -51,8 +51,8 @@ def failed(device: str, source: str, detail: str) -> DeviceCheck:
     return DeviceCheck(device, source, False, "-", detail=detail)
 
 
-def _rate_problem(measured: float, expected: float | None, what: str) -> str:
-    if expected and not abs(measured - expected) <= RATE_TOL * expected:
+def _rate_problem(measured: float, expected: float | None, what: str, tol: float = RATE_TOL) -> str:
+    if expected and not abs(measured - expected) <= tol * expected:
         return f"{what} {measured:.1f} Hz, configured {expected:g} Hz"
     return ""
 
@@ -87,9 +87,11 @@ def judge_imu(t_s: np.ndarray, gyro: np.ndarray, accel: np.ndarray, expected_rat
 
 
 def judge_mocap(t_s: np.ndarray, p_m: np.ndarray, expected_rate_hz: float | None, source: str, *, body: str,
-                bodies_seen: list[str], dropouts: int = 0, latency_ms: float | None = None) -> DeviceCheck:
+                bodies_seen: list[str], dropouts: int = 0, latency_ms: float | None = None,
+                rate_tol: float = RATE_TOL) -> DeviceCheck:
     """A resting rigid body ``body``: its frame stamps ``t_s`` and positions ``p_m`` ``(n, 3)``; the jitter is
-    the largest per-axis position std, the interval jitter the std of the frame intervals."""
+    the largest per-axis position std, the interval jitter the std of the frame intervals; the frame rate within
+    ``rate_tol`` (a share) of ``expected_rate_hz``."""
     t_s, p_m = np.asarray(t_s, float), np.asarray(p_m, float).reshape(-1, 3)
     seen = ", ".join(bodies_seen) or "none"
     if len(t_s) < 3:
@@ -99,7 +101,8 @@ def judge_mocap(t_s: np.ndarray, p_m: np.ndarray, expected_rate_hz: float | None
     interval_ms = float(1e3 * np.diff(t_s).std())
     share = dropouts / (dropouts + len(t_s))
     problems = _join(
-        _rate_problem(rate, expected_rate_hz, "frame rate") if math.isfinite(rate) else "stamps do not advance",
+        _rate_problem(rate, expected_rate_hz, "frame rate", rate_tol) if math.isfinite(rate) else
+        "stamps do not advance",
         f"jitter {jitter_mm:.2f} mm > {MOCAP_JITTER_MAX_MM:g}" if jitter_mm > MOCAP_JITTER_MAX_MM else "",
         f"body missing in {100 * share:.1f} % of frames" if share > MOCAP_DROPOUT_MAX else "")
     return DeviceCheck("mocap", source, not problems,

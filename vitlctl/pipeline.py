@@ -19,11 +19,11 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from vitlctl import messages
-from vitlctl.config import ConfigError, build, validate
+from vitlctl.config import ConfigError, build, target_of, validate
 from vitlctl.config.schema import VitlConfig
 from vitlctl.core.trajectory import Trajectory
 from vitlctl.evaluation import align, consistency_of, evaluate, nees_series
-from vitlctl.graph import Graph, build_nodes, check_graph, load_graph, make_faults
+from vitlctl.graph import Graph, build_nodes, check_graph, flight_graph, make_faults
 from vitlctl.nodes.base import Node
 from vitlctl.nodes.mission import MissionNode
 from vitlctl.nodes.safety import KILLED, SafetyNode, kill_nodes
@@ -123,7 +123,7 @@ def build_flight(cfg: VitlConfig, faults=None) -> Flight:
     check_timing(cfg)
     check_failsafe(cfg)
     runtime = build(cfg.runtime)
-    graph = load_graph(cfg.run.pipeline)
+    graph = flight_graph(cfg)
     if faults is None:
         faults = make_faults(cfg, emulate_processes=True)
     vehicle, trajectory, built = build_nodes(cfg, graph, runtime.dt_s, substeps=getattr(cfg.runtime, "plant_substeps", 1),
@@ -281,10 +281,14 @@ def run_flight(cfg: DictConfig, out_dir: Path, record: bool | None = None, extra
     from vitlctl.config.runtime import RealtimeRuntimeConfig
 
     typed: VitlConfig = validate(cfg)
+    realtime = isinstance(typed.runtime, RealtimeRuntimeConfig)
+    if not realtime and getattr(target_of(typed.hardware), "realtime_only", False):
+        raise ConfigError(f"hardware: {typed.hardware._target_.rsplit('.', 1)[-1]} drives real devices on the wall "
+                          f"clock; fly it with runtime=realtime")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
-    if isinstance(typed.runtime, RealtimeRuntimeConfig):
+    if realtime:
         return run_flight_realtime(typed, out_dir, taps=extra_taps, control=control)
     flight = build_flight(typed)
     if control is not None:
@@ -393,16 +397,18 @@ def run_flight_realtime(typed: VitlConfig, out_dir: Path, kill_instance_at: tupl
     """
     from rich.console import Console
 
-    from vitlctl.graph import load_graph, processes
+    from vitlctl.graph import flight_graph, processes
     from vitlctl.runtime.supervisor import Supervisor
     from vitlctl.runtime.wall import check_endpoints, local_machines
 
     build_flight(typed)  # every config error surfaces here, before a process starts
-    check_endpoints(typed.runtime, processes(load_graph(typed.run.pipeline), typed))  # hosts, CURVE keys, ports
+    check_endpoints(typed.runtime, processes(flight_graph(typed), typed))  # hosts, CURVE keys, ports
     console = Console() if typed.runtime.show_status else None
     preflight = run_preflight(typed, console) if typed.run.preflight else None
     wall0 = time.perf_counter()
-    info = Supervisor(typed, out_dir, console).run(kill_instance_at=kill_instance_at, taps=taps, control=control)
+    verdict = None if preflight is None else (True, f"passed: {', '.join(r.device for r in preflight)}")
+    info = Supervisor(typed, out_dir, console, preflight=verdict).run(kill_instance_at=kill_instance_at, taps=taps,
+                                                                      control=control)
     wall = time.perf_counter() - wall0
     if "ground" not in local_machines(typed.runtime):  # the vehicle's side: the log and the figures are the ground's
         metrics = onboard_metrics(info, wall)

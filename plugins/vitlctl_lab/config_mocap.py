@@ -83,6 +83,9 @@ class MocapConfig:
     rate_hz: float = fld(200.0, "expected frame rate (the capture system's; mock: 100): gaps between frames over "
                                 "1.5 periods are counted as frames missed", unit="Hz", gt=0, le=2000,
                          why="no capture system streams faster")
+    rate_tol: float = fld(0.05, "hw check and the preflight: the measured frame rate may differ from rate_hz by "
+                                "this share (libmotioncapture's mock sleeps 10 ms a frame in its own loop: 99 Hz "
+                                "idle, 94 Hz on two busy cores)", gt=0, lt=1)
     mock_bodies: str = fld("", "type mock: the bodies it simulates, name(x,y,z,qw,qx,qy,qz);name2(...) with the "
                                "position in m and a scalar-first quaternion (libmotioncapture's rigid_bodies)")
     recorded_path: str = fld("", "type recorded: an MCAP flight log of this project whose /mocap topic is replayed")

@@ -1,8 +1,9 @@
 """``hardware=lab``: the lab's devices as graph nodes, and ``vitlctl hw check`` of each (``vitlctl.hwcheck``).
 
 Nodes: ``imu`` (``vitlctl_lab.imu_vn100.Vn100Node``), ``vicon`` (``vitlctl_lab.mocap.MocapNode``: whichever
-system ``mocap.type`` names) and ``motors`` (``vitlctl_lab.motor_output.MotorOutputNode`` over MAVLink).
-There is no ``plant``: the vehicle is real, so a flight graph for the lab has no truth topic.
+system ``mocap.type`` names), ``plant`` (``vitlctl_lab.truth.MocapTruthNode``: the vehicle is real, so its
+``/truth`` is the motion-capture pose) and ``motors`` (``vitlctl_lab.motor_output.MotorOutputNode`` over MAVLink).
+Its flight graph is ``pipelines/vitl_lab.yaml`` (where each runs), in real time only.
 """
 
 from __future__ import annotations
@@ -41,16 +42,21 @@ def _record(device: str, source: str, driver, duration_s: float):
 class LabHardware:
     """Builds the lab's device nodes (nothing opens before ``warm_up`` or the first tick)."""
 
+    pipeline = "vitl_lab"  # the flight graph where run.pipeline names none (vitlctl.graph.graph_name)
+    realtime_only = True  # the devices run on the wall clock: simulated time refuses it
+
     def __init__(self, cfg, *, vehicle, ship, dt_s: float, substeps: int = 1, start_xyz=None, yaw_rad: float = 0.0,
                  seed: int = 0):
-        self.cfg, self.vehicle, self.dt_s = cfg, vehicle, dt_s
+        self.cfg, self.vehicle, self.ship, self.dt_s = cfg, vehicle, ship, dt_s
 
     def nodes(self) -> dict:
         from vitlctl_lab.imu_vn100 import Vn100Node
         from vitlctl_lab.mavlink_out import mavlink_motor_output
         from vitlctl_lab.mocap import MocapNode
+        from vitlctl_lab.truth import MocapTruthNode
 
         return {"imu": Vn100Node(self.cfg.imu, self.dt_s), "vicon": MocapNode(self.cfg.mocap, self.dt_s),
+                "plant": MocapTruthNode(self.vehicle, self.ship, self.dt_s),
                 "motors": mavlink_motor_output(self.cfg.motors, self.vehicle)}
 
     @staticmethod
@@ -122,7 +128,7 @@ def check_mocap(mcfg, duration_s: float) -> DeviceCheck:
         return bad
     row = judge_mocap([p.t_host for p in poses], np.array([p.p for p in poses]).reshape(-1, 3), mcfg.rate_hz, source,
                       body=mcfg.rigid_body, bodies_seen=list(counts["bodies"]), dropouts=int(counts["dropouts"]),
-                      latency_ms=None if mcfg.type == "recorded" else 1e3 * mcfg.latency_s)
+                      latency_ms=None if mcfg.type == "recorded" else 1e3 * mcfg.latency_s, rate_tol=mcfg.rate_tol)
     row.values.update({k: counts[k] for k in ("body_missing", "nonfinite", "gaps", "frames_missed", "max_gap_s")})
     return row
 

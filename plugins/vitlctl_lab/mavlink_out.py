@@ -10,7 +10,8 @@ The flight computer is a MAVLink component of the vehicle (default: system 1, co
   the commanded attitude ``R_c`` as a NED/FRD quaternion and the collective thrust normalised by
   ``max_thrust_n``; body rates ignored, type_mask 7) or ``SET_ACTUATOR_CONTROL_TARGET``
   (``setpoint=actuators``: rotor speed / ``max_rotor_speed_rad_s`` per motor, in the autopilot's motor order).
-  While the command is not armed, or after a kill, the thrust (all motors) is sent as 0;
+  While the command is not armed, until the autopilot has accepted our arm (and after an accepted disarm), or
+  after a kill, the thrust (all motors) is sent as 0;
 * **offboard and arm**: ``arm()`` is refused unless the preflight check passes (``MotorOutput``'s gate) and the
   setpoint stream has run for ``offboard_stream_min_s`` (PX4 enables offboard only after more than a second
   of it) without a gap over ``stream_timeout_s``; then ``MAV_CMD_DO_SET_MODE`` (param1 = 1,
@@ -169,6 +170,7 @@ class MavlinkOutput(MotorOutput):
         self._kill_next = 0.0  # when the kill loop sends it again
         self._kill_thread: threading.Thread | None = None
         self._kill_lock = threading.Lock()
+        self._armed_ok = threading.Event()  # our arm was accepted (and no disarm or kill since): thrust goes out
 
     # -- link ------------------------------------------------------------------------------------------------
     def start(self) -> None:
@@ -273,7 +275,7 @@ class MavlinkOutput(MotorOutput):
         if self._conn is None:
             self._count("setpoints_unsent")
             return
-        live = bool(command.armed) and not self.killed
+        live = bool(command.armed) and self._armed_ok.is_set() and not self.killed
         mav = self._conn.mav
         ts, tc = self.cfg.target_system, self.cfg.target_component
         if self.cfg.setpoint == "attitude":
@@ -429,6 +431,8 @@ class MavlinkOutput(MotorOutput):
                 return Outcome("arm", offboard.result, f"arm: switching to OFFBOARD failed: {offboard.detail}",
                                offboard.tries)
         out = self._command("arm", self._m.MAV_CMD_COMPONENT_ARM_DISARM, (1, 0, 0, 0, 0, 0, 0), True)
+        if out.ok and not self.killed:
+            self._armed_ok.set()
         if offboard is None:
             return out
         return Outcome("arm", out.result, f"{offboard.detail}; {out.detail}", out.tries + offboard.tries)
@@ -437,10 +441,14 @@ class MavlinkOutput(MotorOutput):
         return self._submit(self._disarm)
 
     def _disarm(self) -> Outcome:
-        return self._command("disarm", self._m.MAV_CMD_COMPONENT_ARM_DISARM, (0, 0, 0, 0, 0, 0, 0), False)
+        out = self._command("disarm", self._m.MAV_CMD_COMPONENT_ARM_DISARM, (0, 0, 0, 0, 0, 0, 0), False)
+        if out.ok:
+            self._armed_ok.clear()
+        return out
 
     # -- kill ------------------------------------------------------------------------------------------------
     def _kill(self) -> None:
+        self._armed_ok.clear()
         if self._conn is None:
             self._count("kills_unsent")
             return

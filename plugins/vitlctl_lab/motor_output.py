@@ -21,7 +21,9 @@ outcome as an ``Event`` (``motor_arm_accepted``, ``motor_arm_refused``, ...) and
 from __future__ import annotations
 
 import dataclasses
+import logging
 import threading
+import time
 from abc import ABC, abstractmethod
 from concurrent.futures import Future
 from dataclasses import dataclass, field
@@ -29,6 +31,8 @@ from typing import Any, Callable, Union
 
 from vitlctl.messages import Command, Event
 from vitlctl.nodes.base import Bus, Node
+
+log = logging.getLogger(__name__)
 
 PreflightCheck = Callable[[], Union[bool, tuple[bool, str]]]
 RESULTS = ("accepted", "refused", "denied", "no_ack")  # refused: by us, before asking; denied: the hardware said no
@@ -180,6 +184,7 @@ class MotorOutputSummary:
     outcomes: dict[str, int] = field(default_factory=dict)  # "<action>_<result>": count
     details: list[str] = field(default_factory=list)  # the last few non-accepted outcomes, one line each
     driver: dict[str, Any] = field(default_factory=dict)  # the driver's status counters
+    left_armed: bool = False  # the flight stopped with the hardware armed (see MotorOutputNode.close)
 
     def as_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -188,10 +193,11 @@ class MotorOutputSummary:
 class MotorOutputNode(Node):
     """Forwards each ``Command`` to a ``MotorOutput``; arming follows ``Command.armed`` through the driver's gate."""
 
-    name = "motor_output"
+    name = "motors"  # the lab graph's node (pipelines/vitl_lab.yaml)
     subscribes = ("command",)
     publishes = ("events",)
     KEEP_DETAILS = 8
+    CLOSE_WAIT_S = 2.0  # at the close, how long a request on the way may still take
 
     def __init__(self, output: MotorOutput):
         self.output = output
@@ -204,6 +210,33 @@ class MotorOutputNode(Node):
     def warm_up(self) -> None:
         """Open the link before the clock starts (the real-time process calls this once)."""
         self._start()
+
+    def set_preflight(self, check: PreflightCheck | None) -> None:
+        """The runtime's arming hook: the driver's gate asks ``check`` at each arm (the real-time flight computer
+        wires its machine's preflight verdict here)."""
+        self.output.set_preflight(check)
+
+    def close(self) -> None:
+        """The flight is over: close the link.  A vehicle still armed is left to the autopilot (PX4 leaves
+        OFFBOARD when the setpoints stop, ``COM_OF_LOSS_T``) and the safety pilot, not killed: that is counted
+        (``left_armed``) and logged, as the one line of a stop that did not land."""
+        if not self._started:
+            return
+        deadline = time.monotonic() + self.CLOSE_WAIT_S  # a disarm on the way (the landing's) is let finish
+        for _action, fut in self._pending:
+            try:
+                fut.result(timeout=max(0.0, deadline - time.monotonic()))
+            except Exception:  # noqa: BLE001 - counted below as its outcome (or as still pending)
+                pass
+        self._settle()
+        st = self.output.status()
+        if st.armed and not st.killed:
+            self.counts.left_armed = True
+            log.warning("motors: the flight stopped with the vehicle armed (autopilot mode %s): the autopilot's "
+                        "offboard-loss failsafe and the safety pilot have it", st.mode or "unknown")
+        self.counts.driver = dict(st.counters, killed=st.killed, kill_acked=st.kill_acked)
+        self.output.close()
+        self._started = False
 
     def _start(self) -> None:
         if not self._started:
@@ -227,24 +260,32 @@ class MotorOutputNode(Node):
         self.output.kill()
 
     def tick(self, t: float, bus: Bus) -> None:
-        if not self._pending:
-            return
-        still = []
+        for key, detail in self._settle():
+            bus.publish("events", Event(t, f"motor_{key}", detail))
+
+    def _settle(self) -> list[tuple[str, str]]:
+        """Counts the requests that have finished and keeps the others: ``[(<action>_<result>, detail)]``."""
+        done, still = [], []
         for action, fut in self._pending:
             if not fut.done():
                 still.append((action, fut))
                 continue
-            exc = fut.exception()
-            out = fut.result() if exc is None else Outcome(action, "denied", f"{action}: the driver raised "
-                                                                               f"{type(exc).__name__}: {exc}")
+            exc = None if fut.cancelled() else fut.exception()
+            if fut.cancelled():
+                out = Outcome(action, "no_ack", f"{action}: abandoned as the link closed")
+            else:
+                out = fut.result() if exc is None else Outcome(action, "denied", f"{action}: the driver raised "
+                                                                                   f"{type(exc).__name__}: {exc}")
             key = f"{out.action}_{out.result}"
             self.counts.outcomes[key] = self.counts.outcomes.get(key, 0) + 1
             if not out.ok:
                 self.counts.details = (self.counts.details + [out.detail])[-self.KEEP_DETAILS:]
-            bus.publish("events", Event(t, f"motor_{key}", out.detail))
+            done.append((key, out.detail))
         self._pending = still
+        return done
 
     def summary(self) -> MotorOutputSummary:
-        st = self.output.status()
-        self.counts.driver = dict(st.counters, killed=st.killed, kill_acked=st.kill_acked)
+        if self._started:  # once closed, the counters it had at the close
+            st = self.output.status()
+            self.counts.driver = dict(st.counters, killed=st.killed, kill_acked=st.kill_acked)
         return self.counts

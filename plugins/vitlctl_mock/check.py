@@ -30,11 +30,11 @@ class _Collect:
 
 def sensors_at_rest(cfg, duration_s: float) -> list[DeviceCheck]:
     """The plant, IMU and Vicon nodes of the flight graph, in simulated time, the vehicle on its deck."""
-    from vitlctl.graph import build_nodes, load_graph
+    from vitlctl.graph import build_nodes, flight_graph
     from vitlctl.nodes.base import ticks_per_period
 
     dt = cfg.runtime.dt_s
-    _vehicle, _traj, nodes = build_nodes(cfg, load_graph(cfg.run.pipeline), dt, names=["plant", "imu", "vicon"])
+    _vehicle, _traj, nodes = build_nodes(cfg, flight_graph(cfg), dt, names=["plant", "imu", "vicon"])
     bus = _Collect()
     schedule = ticks_per_period([nodes["plant"], nodes["imu"], nodes["vicon"]], dt)
     for k in range(int(round(duration_s / dt)) + 1):

@@ -22,14 +22,14 @@ def keys_generate(ctx: typer.Context,
     pairs already there are kept.  Extra arguments are config overrides (which processes: scheduling.instances)."""
     from vitlctl.cli.common import split_args
     from vitlctl.config import ConfigError, load
-    from vitlctl.graph import load_graph, processes
+    from vitlctl.graph import flight_graph, processes
     from vitlctl.runtime.wall import SUPERVISOR
     from vitlctl.transport import generate_keys, key_files
 
     overrides, _ = split_args(list(ctx.args))
     try:
         _, typed = load(overrides)
-        procs = processes(load_graph(typed.run.pipeline), typed)
+        procs = processes(flight_graph(typed), typed)
     except ConfigError as exc:
         fail(str(exc))
     machine = {SUPERVISOR: "ground", **{p.name: p.role.machine for p in procs}}

@@ -11,8 +11,9 @@ from vitlctl.config.fields import fld
 class RunConfig:
     """What a run flies and writes."""
 
-    pipeline: str = fld("vitl", "the flight graph: a name in pipelines/ or the path of a graph .yaml (which node runs "
-                                "in which role: both runtimes read it)")
+    pipeline: str = fld("", "the flight graph: a name in pipelines/ or the path of a graph .yaml (which node runs "
+                            "in which role: both runtimes read it); empty: the hardware option's (vitl for "
+                            "hardware=mock, vitl_lab for hardware=lab)")
     record: bool = fld(True, "write the MCAP log of every topic")
     log_fsync_s: float = fld(2.0, "push the log to the disk this often (finish its open chunk, fsync), so a power cut "
                                   "loses at most this much of it (0: only when the log is closed)", unit="s", ge=0)

@@ -110,7 +110,10 @@ def run_nodes(spec: ProcessSpec) -> None:
     subs = _subscribers(ctx, by_endpoint, keys)
     tick_sub = next((sub for topics, sub in subs if "imu" in topics), None) if by_imu else None
     others = [sub for _topics, sub in subs if sub is not tick_sub]
-    for n in nodes:  # load compiled code now, not in the flight's first ticks
+    for n in nodes:  # a motor output arms only once this machine's preflight check passed (run.preflight)
+        if callable(getattr(n, "set_preflight", None)):
+            n.set_preflight(lambda: spec.preflight)
+    for n in nodes:  # load compiled code now, not in the flight's first ticks (and open the devices)
         n.warm_up()
     _freeze_garbage()
     clock = _Clock(_wait_for_start(pub, control, name))
@@ -210,6 +213,10 @@ def run_nodes(spec: ProcessSpec) -> None:
                 killed = kill_nodes(nodes, now, cm.detail)
                 if killed:
                     bus.publish("events", Event(now, KILLED, f"motors cut ({cm.detail}): {', '.join(killed)}"))
+        if stop:  # the devices close before the last status, which then says how they were left
+            for n in nodes:
+                if callable(getattr(n, "close", None)):
+                    n.close()
         if now >= next_status or stop:  # the last status goes out as it stops: its nodes' final summaries
             next_status = now + 1.0 / rt.status_rate_hz
             vals: dict = ({"imu_samples": ticks - gap_ticks, "deadline_misses_200hz": late, "imu_gap_ticks": gap_ticks}

@@ -153,14 +153,18 @@ class _TapFeed:
 class Supervisor:
     """Starts the processes, watches them, restarts dead instances, stops everything cleanly."""
 
-    def __init__(self, typed_cfg, run_dir: Path, console=None):
+    def __init__(self, typed_cfg, run_dir: Path, console=None, preflight: tuple[bool, str] | None = None):
+        """``preflight``: ``(passed, reason)`` of this machine's preflight check, which a motor output's arming
+        waits for (``None``: it did not run, and arming is refused)."""
         self.cfg = typed_cfg
+        self.preflight = preflight if preflight is not None else (
+            False, "run.preflight=false: this machine's devices were not checked before the flight")
         self.rt: RealtimeRuntimeConfig = typed_cfg.runtime
         self.run_dir = Path(run_dir)
         self.console = console
-        from vitlctl.graph import load_graph, processes
+        from vitlctl.graph import flight_graph, processes
 
-        self.graph = load_graph(typed_cfg.run.pipeline)
+        self.graph = flight_graph(typed_cfg)
         self.procs = processes(self.graph, typed_cfg)  # what the graph's roles start
         self.eps = endpoints(self.rt, self.procs)
         self.ctx_mp = mp.get_context("spawn")
@@ -177,7 +181,8 @@ class Supervisor:
         return Supervised(p.name, RUNNERS[p.role.runs], ProcessSpec(p, self.cfg, self.eps, -1.0, str(self.run_dir),
                                                                     self.graph, tuple(self.procs),
                                                                     scripted=scripted,
-                                                                    clock_offset_s=self.rt.clock_skew_s))
+                                                                    clock_offset_s=self.rt.clock_skew_s,
+                                                                    preflight=self.preflight))
 
     @property
     def instances(self) -> list[str]:

@@ -141,6 +141,7 @@ class ProcessSpec:
     rt_granted: int = 0  # the SCHED_FIFO priority the OS granted the process (set in the child)
     segment: int = 0  # the recorder: which log segment it writes (a restarted one writes flight.<k>.mcap)
     clock_offset_s: float = 0.0  # set_clock_offset's value for this process (its machine's, see there)
+    preflight: tuple = (False, "the preflight check did not run")  # (passed, reason): what arming waits for
 
     @property
     def name(self) -> str:
