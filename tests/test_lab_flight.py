@@ -91,15 +91,36 @@ def test_truth_from_motion_capture_is_the_body_in_the_ship_frame_with_its_rates(
     assert np.isnan(last.rotor_speed).all() and np.isnan(last.specific_force).all()  # not what a camera system sees
 
 
+def _video(path, n=50, fps=25.0, w=160, h=120):
+    """Frame ``i``: uniform BGR (0, 5 i, 200)."""
+    import cv2
+
+    out = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), fps, (w, h))
+    for i in range(n):
+        out.write(np.full((h, w, 3), (0, 5 * i, 200), np.uint8))
+    out.release()
+    return path
+
+
 def test_a_bench_flight_of_the_lab_vehicle_arms_only_after_the_preflight(cli, tmp_path):
+    """The armed flight takes its frames from a video file (``hardware.use_camera``) instead of the renderer."""
+    from vitlctl.pipeline import run_flight
     from vitlctl_lab.autopilot_emulator import AutopilotEmulator
     from vitlctl_lab.vn100_emulator import Vn100Emulator
 
+    video = _video(tmp_path / "deck.avi")
+    images = []
+
+    def tap(topic, msg, t_arrival):
+        if topic.startswith("image.") and len(images) < 50:
+            images.append(msg)
+
     with Vn100Emulator(gyro_noise=1e-3, accel_noise=0.01) as imu, AutopilotEmulator() as ap:
         run = tmp_path / "armed"
-        r = cli("fly", *_lab(imu.port, ap.port, "run.preflight=true", "run.preflight_s=0.5"), f"hydra.run.dir={run}")
-        assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
-        m = json.loads((run / "metrics.json").read_text())
+        cam = ["hardware.use_camera=true", f"hardware.camera.source={video}", "hardware.camera.rate_hz=25",
+               "hardware.camera.loop=true"]
+        m = run_flight(compose(_lab(imu.port, ap.port, "run.preflight=true", "run.preflight_s=0.5",
+                                    "runtime.show_status=false", *cam)), run, extra_taps=(tap,)).metrics
         arms = [c for c in ap.commands(400) if c.params[0] == 1.0]  # MAV_CMD_COMPONENT_ARM_DISARM, arm
         disarms = [c for c in ap.commands(400) if c.params[0] == 0.0]
         setpoints = ap.attitude_setpoints()
@@ -107,7 +128,17 @@ def test_a_bench_flight_of_the_lab_vehicle_arms_only_after_the_preflight(cli, tm
         in_flight = [s for s in setpoints if armed_at < s.t_rx < disarmed_at]
         thrust_before = [s.thrust for s in setpoints if s.t_rx < armed_at]
         was_armed, mode_end = ap.armed, ap.mode
-    assert m["stop_reason"] == "mission_complete" and [d["device"] for d in m["preflight"]] == ["imu", "motors", "mocap"]
+    assert m["stop_reason"] == "mission_complete"
+    assert [d["device"] for d in m["preflight"]] == ["imu", "motors", "mocap", "camera"]
+    # the video's frames went to the instances in place of rendered ones: RGB at the estimator's size, stamped with
+    # their capture, the camera's pose from motion capture beside them (the oracle's fixes are made from it)
+    cam = m["timing"]["camera"]
+    assert cam["frames"] > 20 and cam["failed_reads"] == 0 and m["timing"]["frames_rendered"] >= 0.8 * 5 * (m["duration_s"] - 1)
+    assert len(images) >= 20 and all(im.pixels.shape == (480, 640, 3) for im in images)
+    means = np.array([im.pixels.reshape(-1, 3).mean(axis=0) for im in images])
+    assert np.allclose(means[:, 0], 200, atol=3) and np.allclose(means[:, 2], 0, atol=3)  # BGR (0, g, 200) as RGB
+    assert len(np.unique(np.round(means[:, 1] / 5))) > 5  # successive frames of the file, not one frame again
+    assert all(np.isfinite(im.p_SC).all() for im in images if im.t > 0.5)  # NaN only before the first pose came
     assert set(m["processes"]) == {"mocap", "ground", "instance-0", "instance-1", "imu", "fc", "recorder"}
     motors = m["nodes"]["motors"]
     assert motors["outcomes"] == {"arm_accepted": 1, "disarm_accepted": 1} and not motors["left_armed"], motors

@@ -507,6 +507,8 @@ def realtime_metrics(typed: VitlConfig, out_dir: Path, info, wall_s: float) -> d
     timing["frames_rendered"] = int(ground.get("rendered", 0))
     timing["frames_skipped"] = int(ground.get("skipped", 0))
     timing["grid_slots"] = int(ground.get("slots", 0))  # the grid's frames while the ground ran
+    if "camera_frames" in ground:  # a real camera's frames instead of rendered ones (frames_rendered: those sent)
+        timing["camera"] = {k.removeprefix("camera_"): v for k, v in ground.items() if k.startswith("camera_")}
     metrics["timing"] = timing
     logged_s = float(topics["truth"]["t"][-1]) if "truth" in topics else 0.0
     flown_s = max([logged_s, *(float(st.get("t_s", 0.0)) for st in node_procs)])  # past the log, if it stopped short

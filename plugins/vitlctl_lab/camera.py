@@ -15,14 +15,15 @@ The ground renderer's frames travel as ``vitlctl.messages.Image(t, frame, instan
 ``pixels`` (H, W, 3) uint8 RGB at the ``camera`` group's ``height_px`` x ``width_px`` (what ``TnnmoEstimator``
 checks: another size is its ``wrong_size``), ``t`` the capture time on the run's clock, ``p_SC``/``R_SC`` the pose
 it was rendered from (truth for evaluation and the oracle, never read by the filter or by TNN-MO).
-:func:`to_rgb` and :func:`image_message` make that message from a :class:`CameraFrame`.  Where it plugs in (not
-wired yet): the ground role's render loop (``vitlctl.runtime.roles``), at each grid slot ``(j, k)``, takes
-``f = source.latest_frame()`` instead of ``renderer.render(T_SC, rng)`` and pushes ``image_message(f, f.t_host -
-t0, j, k, cam.width, cam.height, T_SC)`` on ``image.<k>``, ``t0`` being the host time of the run's t = 0 and
-``T_SC`` the camera pose from motion capture at that time (or none: NaN).  The frame's ``t`` is then the camera's
-capture time, not the mocap pose's; the ``camera`` group must hold the real camera's calibration (intrinsics and
-T_BC) at the size the estimator sees: resizing scales fx, cx by the width's ratio and fy, cy by the height's, and a
-change of aspect ratio distorts.
+:func:`to_rgb` and :func:`image_message` make that message from a :class:`CameraFrame`.  Where it plugs in
+(``hardware.use_camera=true``: ``LabHardware.frame_source``): the ground role (``vitlctl.runtime.roles.run_ground``),
+at each grid slot ``(j, k)``, takes ``f = source.latest_frame()`` instead of ``renderer.render(T_SC, rng)`` and
+pushes ``source.image(f, f.t_host - t0, j, k, cam.width, cam.height, T_SC)`` on ``image.<k>``, ``t0`` being the
+host time of the run's t = 0 and ``T_SC`` the camera pose from the latest motion-capture pose (none yet: NaN); a
+slot with no frame newer than the last one sent sends nothing (``camera_stale`` in the ground's status).  The
+frame's ``t`` is then the camera's capture time, not the mocap pose's; the ``camera`` group must hold the real
+camera's calibration (intrinsics and T_BC) at the size the estimator sees: resizing scales fx, cx by the width's
+ratio and fy, cy by the height's, and a change of aspect ratio distorts.
 
 Counted, logged, in ``counts()``: ``frames`` (delivered); ``failed_reads`` (reads that gave no frame: on a file,
 ones a later frame followed, i.e. corrupt frames; on a device, every one); ``frames_missing`` (a file that ends
@@ -182,6 +183,12 @@ class CameraSource:
         the first."""
         f = self._latest
         return None if f is None else (f.t_host, f.bgr)
+
+    @staticmethod
+    def image(frame: CameraFrame, t_run: float, grid_frame: int, instance: int, width_px: int, height_px: int,
+              T_SC=None) -> Image:
+        """The estimator's ``Image`` of ``frame`` (:func:`image_message`): what the ground role sends."""
+        return image_message(frame, t_run, grid_frame, instance, width_px, height_px, T_SC)
 
     def latest_frame(self) -> CameraFrame | None:
         """The newest frame with its index (a consumer tells a new frame from one it had by it)."""

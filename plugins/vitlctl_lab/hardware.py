@@ -60,6 +60,16 @@ class LabHardware:
                 "motors": mavlink_motor_output(self.cfg.motors, self.vehicle)}
 
     @staticmethod
+    def frame_source(hw):
+        """The ground's frames from the camera (``use_camera``: a ``vitlctl_lab.camera.CameraSource``), else
+        ``None`` (the renderer's)."""
+        if not hw.use_camera:
+            return None
+        from vitlctl_lab.camera import CameraSource
+
+        return CameraSource(hw.camera)
+
+    @staticmethod
     def checks(cfg, duration_s: float, role: str) -> list[DeviceCheck]:
         """The IMU and the autopilot on the onboard machine, motion capture and the camera on the ground's."""
         hw = cfg.hardware

@@ -242,8 +242,9 @@ def run_nodes(spec: ProcessSpec) -> None:
 
 
 def run_ground(spec: ProcessSpec) -> None:
-    """Renders each grid frame from the latest Vicon pose; the link emulator delivers it to its instance."""
-    from vitlctl.config import build
+    """Renders each grid frame from the latest Vicon pose (or, where the hardware option has a camera in use, takes
+    the camera's newest frame, stamped with its capture time); the link emulator delivers it to its instance."""
+    from vitlctl.config import build, target_of
     from vitlctl.core import so3
     from vitlctl.core.scheduling import GridScheduler
     from vitlctl.frames import Pose
@@ -260,8 +261,10 @@ def run_ground(spec: ProcessSpec) -> None:
     rt = cfg.runtime
     vehicle = Quadrotor(cfg.vehicle)
     ship = ship_pose(cfg)
-    renderer = build(cfg.renderer, camera=Camera.from_config(cfg.camera))
-    cam = renderer.camera
+    cam = Camera.from_config(cfg.camera)
+    frames = getattr(target_of(cfg.hardware), "frame_source", None)  # a real camera instead of the renderer
+    source = frames(cfg.hardware) if frames is not None else None
+    renderer = build(cfg.renderer, camera=cam) if source is None else None
     sched = GridScheduler(cfg.scheduling.rate_hz, cfg.scheduling.instances, t0=cfg.scheduling.start_s)
     link = LinkEmulator(LinkModel(rt.link.latency_s, rt.link.jitter_s, rt.link.loss), component_rng(cfg.seed, "link"))
     fault = cfg.faults
@@ -269,7 +272,10 @@ def run_ground(spec: ProcessSpec) -> None:
                 else (float("inf"), float("inf")))
     mocap = Subscriber(ctx, _writer_endpoints(spec, "mocap"), ["mocap"], keys)
     rng = component_rng(cfg.seed, "ground-render")
-    renderer.render(cam.pose_in_ship(Pose(np.eye(3), np.array([0.0, 0.0, 1.0]))))  # compile and warm up
+    if source is None:
+        renderer.render(cam.pose_in_ship(Pose(np.eye(3), np.array([0.0, 0.0, 1.0]))))  # compile and warm up
+    else:
+        source.start()  # opens it and waits for its first frame (a one-line error where it cannot)
     _freeze_garbage()
     clock = _Clock(_wait_for_start(pub, control, spec.name))
     latest = None
@@ -281,6 +287,8 @@ def run_ground(spec: ProcessSpec) -> None:
         scripted = plan(cfg.mission, vehicle.gear_height)
     rendered = 0
     skipped = 0
+    stale = 0  # camera: grid slots with no frame newer than the last one sent
+    last_frame = -1
     render_s: list[float] = []
     next_status = 0.0
     while True:
@@ -293,21 +301,32 @@ def run_ground(spec: ProcessSpec) -> None:
             smp = scripted.sample([now % scripted.duration_s])
             r_wb = ship.R @ so3.from_rpy(0.0, 0.0, scripted.yaw_rad)
             latest = MocapPose(now, ship.R @ smp.pos[0] + ship.p + r_wb @ vehicle.marker_offset, r_wb)
-        if latest is not None:
+        if latest is not None or source is not None:
             due = sched.due(now)
             # Frames whose grid slot passed while the ground was busy are skipped, not rendered late:
             # a late frame would only carry old data into growing delay.
             skipped += max(0, len(due) - 1)
             for j, k, _tg in due[-1:]:
-                x, r = marker_to_body_in_ship(latest.p, latest.R, vehicle.marker_offset, ship)
-                T_SC = cam.pose_in_ship(Pose(r, x))
+                T_SC = None
+                if latest is not None:
+                    x, r = marker_to_body_in_ship(latest.p, latest.R, vehicle.marker_offset, ship)
+                    T_SC = cam.pose_in_ship(Pose(r, x))
                 t_r = time.perf_counter()
-                frame = renderer.render(T_SC, rng)
+                if source is None:
+                    image = Image(latest.t, j, k, renderer.render(T_SC, rng).image, T_SC.p, T_SC.R)
+                else:  # the camera's newest frame, stamped with its capture on the run's clock; the pose, if any
+                    f = source.latest_frame()
+                    if f is None or f.index == last_frame:
+                        stale += 1
+                        continue
+                    last_frame = f.index
+                    image = source.image(f, f.t_host - (time.monotonic() - clock.now()), j, k, cam.width, cam.height,
+                                         T_SC)
                 render_s.append(time.perf_counter() - t_r)
                 rendered += 1
                 sent = clock.now()
                 hold = blackout[1] if blackout[0] <= sent < blackout[1] else None  # faults=link_blackout
-                link.push(sent, f"image.{k}", Image(latest.t, j, k, frame.image, T_SC.p, T_SC.R), hold_until=hold)
+                link.push(sent, f"image.{k}", image, hold_until=hold)
         for topic, msg in link.due(clock.now()):
             pub.send(topic, msg)
         if now >= next_status:
@@ -317,14 +336,23 @@ def run_ground(spec: ProcessSpec) -> None:
                                             "link_queue": link.depth,
                                            "link_lost": link.lost,
                                            "render_ms": float(rs.mean() * 1e3),
-                                            "queue_dropped": mocap.dropped})
+                                            "queue_dropped": mocap.dropped,
+                                            **({} if source is None else {"camera_stale": stale,
+                                                                          **_camera_counts(source)})})
             if _stop_requested(control):
                 break
         nxt = [sched.grid_time(sched.next_frame), next_status]
         if link.next_due() is not None:
             nxt.append(link.next_due())
         clock.sleep_until(min(min(nxt), clock.now() + 0.002))
+    if source is not None:
+        source.close()
     ctx.destroy(linger=200)
+
+
+def _camera_counts(source) -> dict:
+    """A camera's counts for the ground's status (``camera_<name>``; its numbers only)."""
+    return {f"camera_{k}": v for k, v in source.counts().items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
 
 
 def run_instance(spec: ProcessSpec) -> None:
