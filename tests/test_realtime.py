@@ -188,16 +188,20 @@ def vitlctl_children(mark: str = "realtime"):
     return mine
 
 
-def test_realtime_flight_survives_a_killed_instance_and_leaves_nothing_behind(tmp_path, monkeypatch, capsys):
-    """... and, its output not a terminal (pytest captures it), prints a progress line every ``run.progress_log_s``
-    and the processes' table once at the end."""
-    from vitlctl.pipeline import run_flight_realtime
+def test_realtime_flight_survives_a_killed_instance_and_recorder_and_leaves_nothing_behind(tmp_path, monkeypatch,
+                                                                                             capsys):
+    """An estimator instance SIGKILLed at 6 s is restarted; the recorder SIGKILLed at 8 s (``faults=recorder_kill``)
+    too, and a new one logs the rest into flight.1.mcap: the flight flies on to its end.  Its output not a terminal
+    (pytest captures it), it prints a progress line every ``run.progress_log_s`` and the processes' table once at
+    the end."""
+    from vitlctl.pipeline import read_segments, run_flight_realtime
 
     monkeypatch.setenv("VITLCTL_TEST_MARK", "realtime")
     # inference 0.2 s of each instance's 0.4 s slot: frames are not dropped because 6 processes share 2 cores
     # (at the paper's 0.36 s an instance is left 0.04 s of slack, which a loaded machine overruns now and then)
     cfg = compose(["perception=oracle", *HOVER, "mission.hover_s=4", "runtime=realtime", "runtime.show_status=true",
-                   "run.progress_log_s=2", "perception.inference_s=0.2", f"runtime.base_port={free_base_port()}"])
+                   "run.progress_log_s=2", "perception.inference_s=0.2", f"runtime.base_port={free_base_port()}",
+                   "faults=recorder_kill", "faults.at_s=8"])
     typed = validate(cfg)
     result = run_flight_realtime(typed, tmp_path, kill_instance_at=(1, 6.0))
     m = result.metrics
@@ -212,11 +216,16 @@ def test_realtime_flight_survives_a_killed_instance_and_leaves_nothing_behind(tm
     assert t == sorted(t) and 1.0 <= t[0] <= 3.5 and t[-1] <= m["duration_s"] + 0.5, out
     fixes = [int(x.group(4)) for x in lines if x.group(4)]
     assert len(fixes) >= len(lines) - 2 and fixes == sorted(fixes) and fixes[-1] > 10
-    assert lines[-1].group(6) == "1"  # instance 1, killed at 6 s, restarted once
+    assert lines[-1].group(6) == "2"  # instance 1, killed at 6 s, and the recorder, at 8 s, restarted once each
     assert out.count("vitlctl realtime  t = ") == 1  # the table, once, at the end
     assert m["stop_reason"] == "mission_complete"
-    assert m["restarts"] == {"instance-1": 1}
-    assert any(e[1] == "restart" for e in m["events"])
+    assert m["restarts"] == {"instance-1": 1, "recorder": 1}
+    assert any(e[1] == "restart" for e in m["events"]) and [e[1] for e in m["events"]].count("fault_injected") == 1
+    # the new recorder logged the rest: the two segments reach the stop, with what the dead one lost between them
+    assert (tmp_path / "flight.1.mcap").is_file() and not m["failsafe"]["fired"]
+    truth = read_segments(tmp_path, ["truth"])["truth"]
+    assert truth["on_ground"][-1] and truth["t"][-1] >= m["duration_s"] - 0.5
+    assert 0.1 < float(np.max(np.diff(truth["t"]))) < 8.0
     tm = m["timing"]
     assert 4.0 < tm["vision_rate_hz"] < 5.2  # 5 Hz commanded, one instance was down for a while
     assert 0.27 < tm["delay_mean_s"] < 0.8 and tm["delay_p95_s"] < 1.0  # 0.075 s link + 0.2 s inference + render
@@ -482,20 +491,20 @@ def test_both_runtimes_fly_the_same_hover_alike_with_a_plugins_node_in_a_role_of
 
 
 @pytest.mark.parametrize("fault, stop", [("ground_kill", "landed_failsafe_vision"),
-                                         ("recorder_kill", "mission_complete"),
                                          ("plant_stall", "landed_failsafe_imu"),
                                          ("disk_full", "landed_failsafe_log")])
 def test_process_faults_land_or_fly_on_and_the_log_reaches_the_stop(tmp_path, fault, stop):
     """The supervisor injects a process's fault (``faults``): SIGKILL the ground renderer (vision lost: the flight
-    computer's failsafe lands, nothing else stops), SIGKILL the recorder (the flight flies on; a new recorder logs
-    the rest into flight.1.mcap), SIGSTOP the plant for 1 s (the flight computer ticks on the wall clock, its IMU
-    watchdog lands), fill the recorder's disk (a file-size limit at 9 s: the recorder says so, the failsafe lands,
-    the metrics come from what was logged)."""
+    computer's failsafe lands, nothing else stops), SIGSTOP the plant for 1 s (the flight computer ticks on the
+    wall clock, its IMU watchdog lands), fill the recorder's disk (a file-size limit at 6 s: the recorder says so,
+    the failsafe lands, the metrics come from what was logged).  SIGKILL of the recorder: the killed-instance test
+    above."""
     from vitlctl.pipeline import read_segments, run_flight
 
-    cfg = compose(["perception=oracle", *HOVER, "mission.hover_s=8", "runtime=realtime",
+    at = 6.0  # in the hover (from about 4.5 s)
+    cfg = compose(["perception=oracle", *HOVER, "mission.hover_s=5", "runtime=realtime",
                    "runtime.show_status=false", f"runtime.base_port={free_base_port()}", f"faults={fault}",
-                   "faults.at_s=9", "run.abort_tracking_error_m=0"])
+                   f"faults.at_s={at}", "run.abort_tracking_error_m=0"])
     m = run_flight(cfg, tmp_path).metrics
     assert m["stop_reason"] == stop, (m["stop_reason"], m["events"])
     log = read_segments(tmp_path, ["truth", "events", "estimate"])
@@ -503,21 +512,16 @@ def test_process_faults_land_or_fly_on_and_the_log_reaches_the_stop(tmp_path, fa
     end = m["duration_s"]
     if fault == "disk_full":  # the recorder's own fault: its events are in the log up to the limit, not after
         rec = m["recording"]
-        assert not rec["ok"] and "File too large" in rec["detail"] and 9.0 <= rec["limited_at_s"] < 9.2
-        assert m["failsafe"]["reason"] == "recording" and 9.0 < m["failsafe"]["t_s"] <= 10.0
-        assert 8.5 <= m["logged_s"] <= 9.5 < end and rec["unrecorded"] > 1000  # the rest was counted, not written
+        assert not rec["ok"] and "File too large" in rec["detail"] and at <= rec["limited_at_s"] < at + 0.2
+        assert m["failsafe"]["reason"] == "recording" and at < m["failsafe"]["t_s"] <= at + 1.0
+        assert at - 0.5 <= m["logged_s"] <= at + 0.5 < end and rec["unrecorded"] > 1000  # the rest was counted, not written
         assert m["estimation"]["position"]["mae"] < 0.1  # evaluated over what was logged
         return
     assert [e[1] for e in m["events"]].count("fault_injected") == 1
     assert log["truth"]["on_ground"][-1] and log["truth"]["t"][-1] >= end - 0.5  # logged up to the stop
     if fault == "ground_kill":
-        assert m["failsafe"]["reason"] == "vision_timeout" and 9.0 + 1.6 <= m["failsafe"]["t_s"] <= 9.0 + 2.2
+        assert m["failsafe"]["reason"] == "vision_timeout" and at + 1.6 <= m["failsafe"]["t_s"] <= at + 2.2
         assert "process_lost" in kinds and "failsafe_vision_timeout" in kinds and end < 25.0
-    elif fault == "recorder_kill":
-        assert (tmp_path / "flight.1.mcap").is_file() and m["restarts"] == {"recorder": 1}
-        gap = float(np.max(np.diff(log["truth"]["t"])))
-        assert 0.1 < gap < 8.0  # what the dead recorder did not write, while the new one started
-        assert not m["failsafe"]["fired"]
     else:
-        assert m["failsafe"]["reason"] == "imu" and 9.0 + 0.2 <= m["failsafe"]["t_s"] <= 9.0 + 0.5
+        assert m["failsafe"]["reason"] == "imu" and at + 0.2 <= m["failsafe"]["t_s"] <= at + 0.5
         assert m["failsafe"]["imu_gaps"] >= 1 and "fault_cleared" in [e[1] for e in m["events"]]

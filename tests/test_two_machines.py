@@ -103,7 +103,9 @@ def test_a_flight_on_two_machines_with_their_clocks_apart_flies_as_on_one(two_ma
           f"{gm['estimation']['position']['mae']:.4f} vs {ref['estimation']['position']['mae']:.4f} m, ctl MAE "
           f"{gm['control']['position']['mae']:.4f} vs {ref['control']['position']['mae']:.4f} m; fixes "
           f"{gm['consistency']['fixes_applied']} vs {ref['consistency']['fixes_applied']}")
-    # capture on the ground to the flight computer, on its clock: an offset left unapplied shows as 0.3 s here; two
+    # capture on the ground to the flight computer, on its clock.  The delays are right to the offset's error (the
+    # flight computer's clock is the ground's within 1 ms, above: the namespaces share one physical clock, so that
+    # error is the delays' error, under the issue's 5 ms); an offset left unapplied would show as 0.3 s here.  Two
     # runs on two loaded cores (the two-machine one has a second supervisor and the clock service) differ by 2-6 ms
     for k in ("delay_mean_s", "delay_p50_s"):
         assert abs(t2[k] - t1[k]) < 0.015, (k, t2[k], t1[k])

@@ -38,7 +38,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.stats import chi2
+from scipy.special import chdtri  # chi2's quantile without importing scipy.stats (0.4 s a process)
 
 from vitlctl.core import dkf
 from vitlctl.core.sensors import ImuNoise
@@ -57,6 +57,11 @@ REJECTION_CLASSES = (
     "gate",  # chi-square innovation gate
     "before_reset",  # captured before the last reset: the history it would be fused into was discarded
 )
+
+
+def chi2_quantile(p: float, dof: int) -> float:
+    """The ``p`` quantile of chi-squared with ``dof`` degrees of freedom (``scipy.stats.chi2.ppf``)."""
+    return float(chdtri(dof, 1.0 - p))
 
 
 CHECK_REASON = {dkf.FIX_NONFINITE: "nonfinite", dkf.FIX_BAD_ROTATION: "bad_rotation",
@@ -130,7 +135,7 @@ class DelayedKalmanFilter:
         self.tau_max_s = float(tau_max_s)
         self.future_tolerance_s = float(future_tolerance_s)
         self.rotation_tol = float(rotation_tol)
-        self.gate_nis = math.inf if gate_probability is None else float(chi2.ppf(gate_probability, 6))
+        self.gate_nis = math.inf if gate_probability is None else chi2_quantile(gate_probability, 6)
         self._gate_probability = 0.9999 if gate_probability is None else float(gate_probability)
         self.q = dkf.pack_noise(
             imu_noise.gyro_noise_density, imu_noise.accel_noise_density, imu_noise.gyro_bias_walk,
@@ -237,7 +242,7 @@ class DelayedKalmanFilter:
             return FuseOutcome("deferred", "", math.nan, t_m, t_now - t_m)
         return self._fuse_valid(t_m, z_p, z_R, cov)
 
-    def rest(self, sigma_v: float, gate_nis: float = float(chi2.ppf(0.9999, 3))) -> bool:
+    def rest(self, sigma_v: float, gate_nis: float = chdtri(3, 1e-4)) -> bool:
         """The resting update (``dkf.zero_velocity_update``) at the newest IMU sample's time: the vehicle sits still.
 
         Applied to the current estimate and to the history's newest entry, so that a fix captured after this
@@ -384,7 +389,7 @@ class DelayedKalmanFilter:
             coef, *_ = np.linalg.lstsq(basis * np.sqrt(w)[:, None], res[:, j] * np.sqrt(w), rcond=None)
             chi2_sum += float(np.sum(w * (res[:, j] - basis @ coef) ** 2))
         dof = 6 * (len(t) - 3)
-        return chi2_sum <= float(chi2.ppf(self._gate_probability, dof))
+        return chi2_sum <= chi2_quantile(self._gate_probability, dof)
 
     def _state_at(self, t_m: float) -> np.ndarray:
         """The filter's nominal state at ``t_m`` inside the window (buffered pre-fix state, propagated)."""

@@ -60,9 +60,9 @@ class FusedFix:
     @property
     def consistent(self) -> bool:
         """Whether the used components agree within their covariances (chi-square at 99.9 %)."""
-        from scipy.stats import chi2
+        from vitlctl.estimation.dkf import chi2_quantile
 
-        return self.dof == 0 or self.chi2 <= float(chi2.ppf(0.999, self.dof))
+        return self.dof == 0 or self.chi2 <= chi2_quantile(0.999, self.dof)
 
 
 def _residual(R: np.ndarray, p: np.ndarray, f: ComponentFix) -> np.ndarray:
