@@ -307,3 +307,22 @@ def test_with_keys_the_exchange_is_curve_and_a_stranger_gets_no_answer(tmp_path)
         rogue.stop()
         server.stop()
         ctx.destroy(linger=0)
+
+
+def test_the_clock_watch_warns_once_per_episode_of_drift_or_silence_and_keeps_the_worst():
+    from vitlctl.core.clocksync import ClockWatch
+
+    w = ClockWatch(flown_offset_s=-0.3, drift_max_s=0.002, stale_s=2.0)
+    # a clock 30 ppm fast drifts 0.03 ms a second: 66 s of it stays under 2 ms, then it warns, once
+    got = [w.update({"offset_s": -0.3 + 30e-6 * t, "age_s": 0.05}) for t in range(0, 80)]
+    warned = [t for t, g in enumerate(got) if g]
+    assert warned == [67] and got[67][0][0] == "clock_drift" and "+2.01 ms" in got[67][0][1]
+    assert w.max_drift_s == pytest.approx(30e-6 * 79) and w.warnings == {"clock_drift": 1, "clock_stale": 0}
+    # back within the limit (the ground's clock re-measured), then out again: a second episode
+    assert w.update({"offset_s": -0.3, "age_s": 0.05}) == []
+    assert [k for k, _ in w.update({"offset_s": -0.297, "age_s": 0.05})] == ["clock_drift"]
+    # the link goes quiet: one stale warning however long it lasts; NaN offsets (no estimate yet) are no drift
+    quiet = [w.update({"offset_s": math.nan, "age_s": a}) for a in (1.0, 2.5, 3.5, 9.0)]
+    assert [[k for k, _ in q] for q in quiet] == [[], ["clock_stale"], [], []]
+    assert w.summary() == {"flown_offset_s": -0.3, "max_drift_s": pytest.approx(0.003), "max_age_s": 9.0,
+                           "warnings": {"clock_drift": 2, "clock_stale": 1}}

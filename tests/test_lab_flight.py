@@ -128,6 +128,13 @@ def test_a_bench_flight_of_the_lab_vehicle_arms_only_after_the_preflight(cli, tm
         in_flight = [s for s in setpoints if armed_at < s.t_rx < disarmed_at]
         thrust_before = [s.thrust for s in setpoints if s.t_rx < armed_at]
         was_armed, mode_end = ap.armed, ap.mode
+    rate = (len(in_flight) - 1) / (in_flight[-1].t_rx - in_flight[0].t_rx)
+    print(f"flown {m['duration_s']:.1f} s; preflight {[(d['device'], round(d['rate_hz'] or 0, 1)) for d in m['preflight']]}; "
+          f"arm {arms[0].t_rx - setpoints[0].t_rx:.2f} s after the first setpoint, {len(in_flight)} setpoints armed at "
+          f"{rate:.1f} Hz, thrust max {max(s.thrust for s in in_flight):.3f}; IMU samples {m['nodes']['imu']['samples']}, "
+          f"mocap {m['nodes']['vicon']['rate_hz']:.1f} Hz; camera {m['timing']['camera']['frames']} frames, "
+          f"{m['timing']['frames_rendered']} sent; fixes {m['consistency']['fixes_applied']}, delay p50 "
+          f"{m['timing']['delay_p50_s']:.3f} s; est MAE {m['estimation']['position']['mae']:.4f} m")
     assert m["stop_reason"] == "mission_complete"
     assert [d["device"] for d in m["preflight"]] == ["imu", "motors", "mocap", "camera"]
     # the video's frames went to the instances in place of rendered ones: RGB at the estimator's size, stamped with
@@ -144,7 +151,6 @@ def test_a_bench_flight_of_the_lab_vehicle_arms_only_after_the_preflight(cli, tm
     assert motors["outcomes"] == {"arm_accepted": 1, "disarm_accepted": 1} and not motors["left_armed"], motors
     assert len(arms) == 1 and len(disarms) == 1 and not was_armed  # disarmed on the deck at the mission's end
     # the controller's setpoints at its 200 Hz while armed, thrust 0 before the arm (the rotors idle)
-    rate = (len(in_flight) - 1) / (in_flight[-1].t_rx - in_flight[0].t_rx)
     assert 190 < rate < 210 and max(thrust_before) == 0.0 and max(s.thrust for s in in_flight) > 0.1, (rate, mode_end)
     # the VN-100's samples ticked the flight computer; the oracle's fixes came from frames rendered at the mocap pose
     assert m["nodes"]["imu"]["samples"] > 0.9 * 200 * m["duration_s"] and m["nodes"]["imu"]["crc_errors"] == 0

@@ -92,6 +92,9 @@ def test_a_flight_on_two_machines_with_their_clocks_apart_flies_as_on_one(two_ma
     track = (tmp_path / "onboard" / "clock.csv").read_text().splitlines()
     assert track[0].startswith("t_s,offset_s") and len(track) > 10
     assert all(abs(float(line.split(",")[1]) + SKEW_S) < 2e-3 for line in track[1:])
+    watch = clock["watch"]  # watched all flight against the offset the processes fly on: no drift, never silent
+    assert watch["max_drift_s"] < 1e-3 and watch["max_age_s"] < 1.0 and watch["warnings"] == {"clock_drift": 0,
+                                                                                                "clock_stale": 0}
     assert gm["processes"]["fc"]["clock_offset_s"] == pytest.approx(SKEW_S + clock["offset_s"], abs=1e-3)
     # the same flight on one machine, with the same CURVE keys (encrypting a 0.9 MB frame costs milliseconds)
     ref = run_flight(compose([*COMMON, f"runtime.base_port={free_base_port()}", "runtime.show_status=false",

@@ -64,6 +64,9 @@ class RealtimeRuntimeConfig:
                                    "as two machines' are; tests and drills)", unit="s", ge=-1e6, le=1e6)
     clock_timeout_s: float = fld(30.0, "how long the onboard side waits for the ground-onboard clock offset to "
                                        "converge before it refuses to start", unit="s", gt=0, le=600)
+    clock_drift_max_s: float = fld(0.002, "the onboard side warns (event clock_drift, in its metrics.json) when the "
+                                          "offset measured during the flight moves this far from the one its "
+                                          "processes fly on", unit="s", gt=0, le=1.0)
 
     def check(self):
         """The rules across fields, each naming its key."""

@@ -173,3 +173,49 @@ class ClockOffsetFilter:
             "rejected": self.rejected,
             "converged": self.converged,
         }
+
+
+@dataclass
+class ClockWatch:
+    """Watches the offset measured during a flight against the one the processes fly on (``flown_offset_s``).
+
+    ``update(estimate)`` takes the filter's summary with its ``age_s`` (since the last answered exchange) and
+    returns the warnings that start with it, each once until it clears: ``("clock_drift", detail)`` when the
+    measured offset has moved more than ``drift_max_s`` from the flown one (the fixes' capture stamps are then that
+    far off in the flight computer's clock), ``("clock_stale", detail)`` when no exchange has been answered for
+    ``stale_s`` (the link is down: the estimate is not being checked).  ``summary()`` has the largest drift and
+    age seen and how often each warning started."""
+
+    flown_offset_s: float
+    drift_max_s: float
+    stale_s: float
+    max_drift_s: float = 0.0
+    max_age_s: float = 0.0
+    warnings: dict = field(default_factory=lambda: {"clock_drift": 0, "clock_stale": 0})
+    _active: set = field(default_factory=set)
+
+    def update(self, estimate: dict) -> list[tuple[str, str]]:
+        out = []
+        drift = float(estimate["offset_s"]) - self.flown_offset_s
+        age = float(estimate.get("age_s", math.nan))
+        if math.isfinite(drift):
+            self.max_drift_s = max(self.max_drift_s, abs(drift))
+        if math.isfinite(age):
+            self.max_age_s = max(self.max_age_s, age)
+        for kind, bad, detail in (
+                ("clock_drift", math.isfinite(drift) and abs(drift) > self.drift_max_s,
+                 f"the ground's clock is now {1e3 * drift:+.2f} ms from the offset the flight flies on "
+                 f"(limit {1e3 * self.drift_max_s:g} ms): fix stamps are that far off"),
+                ("clock_stale", math.isfinite(age) and age > self.stale_s,
+                 f"no clock exchange answered for {age:.1f} s: the offset is not being checked")):
+            if bad and kind not in self._active:
+                self._active.add(kind)
+                self.warnings[kind] += 1
+                out.append((kind, detail))
+            elif not bad:
+                self._active.discard(kind)
+        return out
+
+    def summary(self) -> dict:
+        return {"flown_offset_s": self.flown_offset_s, "max_drift_s": self.max_drift_s, "max_age_s": self.max_age_s,
+                "warnings": dict(self.warnings)}

@@ -7,6 +7,7 @@ flight on a stop event, and stops everything cleanly.
 
 from __future__ import annotations
 
+import logging
 import math
 import multiprocessing as mp
 import os
@@ -21,6 +22,9 @@ from vitlctl.config.runtime import RealtimeRuntimeConfig
 from vitlctl.runtime.wall import (SUPERVISOR, ProcessSpec, _Clock, _keys, endpoints, local_machines, machine_time,
                                   set_clock_offset)
 
+log = logging.getLogger(__name__)
+
+CLOCK_STALE_S = 2.0  # the onboard side warns (clock_stale) when no clock exchange has been answered this long
 WORKER_STOP_TIMEOUT_S = 10.0  # how long the processes other than the recorder get to stop before SIGKILL
 RECORDER_STOP_TIMEOUT_S = 30.0  # how long the recorder gets to log what is queued and close its log before SIGKILL
 
@@ -365,6 +369,7 @@ class Supervisor:
         from vitlctl.messages import Event
         from vitlctl.runtime.wall import clock_endpoint
         from vitlctl.nodes.safety import FLIGHT_ENDS
+        from vitlctl.core.clocksync import ClockWatch
         from vitlctl.runtime.clocksync import ClockClient
         from vitlctl.transport import AuthContext, Subscriber, TransportError
 
@@ -389,6 +394,7 @@ class Supervisor:
         track = (Path(self.run_dir) / "clock.csv").open("w")
         track.write("t_s,offset_s,uncertainty_s,delay_min_s,delay_median_s,samples,converged\n")
         reason, t0, stopping, lost = "stopped", None, None, set()
+        watch = None
 
         def log_clock(t: float) -> dict:
             e = client.estimate()
@@ -407,6 +413,7 @@ class Supervisor:
             e = log_clock(0.0)
             offset = skew + e["offset_s"]  # this machine's monotonic clock to the ground's
             self.clock_estimate = {"offset_s": e["offset_s"], "uncertainty_s": e["uncertainty_s"]}
+            watch = ClockWatch(e["offset_s"], self.rt.clock_drift_max_s, CLOCK_STALE_S)
             if self.console is not None:
                 self.console.print(f"onboard: the ground's clock is {1e3 * e['offset_s']:+.3f} +- "
                                    f"{1e3 * e['uncertainty_s']:.3f} ms from ours; starting "
@@ -431,7 +438,11 @@ class Supervisor:
                         reason = msg.kind
                 if time.monotonic() >= next_log:
                     next_log += 1.0
-                    log_clock(flight_t())
+                    for kind, detail in watch.update(log_clock(flight_t())):  # the offset watched all flight
+                        self.events.append((flight_t(), kind, detail))
+                        log.warning("onboard: %s", detail)
+                        if self.console is not None:
+                            self.console.print(f"t = {flight_t():7.2f} s  {kind}: {detail}", highlight=False)
                 alive = [n for n, ch in self.children.items() if ch.proc.is_alive()]
                 if not alive:
                     break
@@ -461,6 +472,8 @@ class Supervisor:
                     if ch.proc.is_alive():
                         ch.proc.kill()
             self.clock_estimate.update({k: v for k, v in client.estimate().items() if k != "age_s"})
+            if watch is not None:
+                self.clock_estimate["watch"] = watch.summary()
             client.stop()
             track.close()
             ctx.destroy(linger=0)
