@@ -115,6 +115,35 @@ def test_onnx_export_matches_torch(estimator, tmp_path):
     assert d["presence_logit"] < 1e-3 and d["vis_logit"] < 1e-3 and d["log_sigma"] < 1e-3, d
 
 
+def test_the_onnxruntime_backend_gives_the_torch_fixes_and_is_exported_once(estimator, renderer, tmp_path, monkeypatch):
+    """``perception.backend=onnxruntime``: the same fixes as torch on rendered frames (the graph is the same), from an
+    export cached by the checkpoint's content; an unknown backend is one line."""
+    pytest.importorskip("onnxruntime")
+    from vitlctl.perception.estimator import BackendError
+
+    monkeypatch.setenv("VITLCTL_CACHE", str(tmp_path))
+    ort = TnnmoEstimator(threads=2, backend="onnxruntime")
+    cached = list((tmp_path / "onnx").glob("*.onnx"))
+    assert len(cached) == 1
+    mtime = cached[0].stat().st_mtime_ns
+    TnnmoEstimator(threads=2, backend="onnxruntime")  # a second start reuses the export
+    assert [p.stat().st_mtime_ns for p in (tmp_path / "onnx").glob("*.onnx")] == [mtime]
+    fixes = 0
+    for i in range(4):
+        img = render_sample(renderer, MISSION_ENVELOPE, EVAL_SEED + 10 + i, 0).image
+        a, b = estimator.network(img), ort.network(img)
+        assert np.max(np.abs(a["uv"] - b["uv"])) < 0.01 and np.max(np.abs(a["presence"] - b["presence"])) < 1e-4
+        fa, fb = estimator.estimate(img, 1.0), ort.estimate(img, 1.0)
+        assert (fa is None) == (fb is None)
+        if fa is not None:
+            fixes += 1
+            assert np.max(np.abs(fa.p - fb.p)) < 1e-3 and np.max(np.abs(fa.R - fb.R)) < 1e-4
+            assert np.allclose(fa.cov, fb.cov, rtol=0.02, atol=1e-9)
+    assert fixes >= 3
+    with pytest.raises(BackendError, match=r"^perception.backend: 'tensorrt'; one of torch, onnxruntime$"):
+        TnnmoEstimator(backend="tensorrt")
+
+
 class _Bus:
     def __init__(self):
         self.sent = []

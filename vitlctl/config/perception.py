@@ -80,7 +80,10 @@ class TnnmoPerceptionConfig:
                                 "view, the same network error), which a filter fusing them one by one cannot know", gt=0)
     check_envelope: bool = fld(True, "no fix when the fused pose puts the vehicle outside the pose envelope the network "
                                      "was trained on (stored with the checkpoint)")
-    threads: int = fld(0, "torch intra-op threads for inference (0: leave torch's setting)", ge=0)
+    threads: int = fld(0, "intra-op threads for inference (0: leave the backend's setting)", ge=0)
+    backend: str = fld("torch", "what runs the network: torch, or onnxruntime (the same graph exported to ONNX once "
+                                "per checkpoint into ~/.cache/vitlctl/onnx; 28 ms a frame on one thread here against "
+                                "torch's 46 ms; needs the deploy extra)", choices=("torch", "onnxruntime"))
     ship_reference_m: list[float] = fld([8.0, 0.0, 2.5], "ship point that range is measured to, in S", unit="m",
                                         length=3)
 

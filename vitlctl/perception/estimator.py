@@ -67,6 +67,14 @@ class EstimateDetail:
     fused: FusedFix | None = None
 
 
+class BackendError(ValueError):
+    """The inference backend cannot be used (unknown, or its package is missing): one line."""
+
+
+def _sigmoid(x: np.ndarray) -> np.ndarray:
+    return 1.0 / (1.0 + np.exp(-x))
+
+
 class TnnmoEstimator:
     """TNN-MO + EPnP + fusion.  ``estimate(image, t)`` -> ``PoseMeasurement`` or ``None``.
 
@@ -92,7 +100,7 @@ class TnnmoEstimator:
                  max_rms_px: float = 2.5,
                  cov_scale: float = DEFAULT_COV_SCALE, threads: int = 0, source: str = "tnnmo",
                  ship_reference_m=(8.0, 0.0, 2.5), max_range_m: float = 80.0, T_BC: Pose | None = None,
-                 envelope: PoseEnvelope | None = None, check_envelope: bool = True):
+                 envelope: PoseEnvelope | None = None, check_envelope: bool = True, backend: str = "torch"):
         from vitlctl.perception.train import load_model
 
         path = Path(checkpoint) if checkpoint else DEFAULT_CHECKPOINT
@@ -104,6 +112,17 @@ class TnnmoEstimator:
             torch.set_num_threads(threads)
         self.model, self.checkpoint_info = load_model(path)
         self.checkpoint = path
+        self.backend = backend
+        self._session = None
+        if backend == "onnxruntime":  # the same graph, exported once per checkpoint, run by onnxruntime
+            try:
+                from vitlctl.perception.onnx_export import cached_export, session
+                self._session = session(cached_export(self.model, path), threads)
+            except ImportError as exc:
+                raise BackendError(f"perception.backend=onnxruntime: {exc.name} is not installed (pip install -e "
+                                   f"'.[deploy]')") from None
+        elif backend != "torch":
+            raise BackendError(f"perception.backend: {backend!r}; one of torch, onnxruntime")
         if K is None or T_BC is None:
             from vitlctl.scene.camera import Camera
 
@@ -163,17 +182,23 @@ class TnnmoEstimator:
     @torch.no_grad()
     def network(self, image: np.ndarray) -> dict[str, np.ndarray]:
         """Raw outputs for one checked frame: presence (7,), uv (6, 32, 2) px, visibility, sigma_px (6, 32)."""
-        x = torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1)[None].float()
-        out = self.model(x)
+        if self._session is not None:
+            from vitlctl.perception.onnx_export import OUTPUTS
+
+            x = np.ascontiguousarray(image.transpose(2, 0, 1)[None], dtype=np.float32)
+            out = dict(zip(OUTPUTS, self._session.run(list(OUTPUTS), {"frames": x})))
+        else:
+            x = torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1)[None].float()
+            out = {k: v.numpy() for k, v in self.model(x).items() if isinstance(v, torch.Tensor)}
         h, w = self.image_size
-        kp = out["kp"][0].numpy().astype(np.float64)
+        kp = out["kp"][0].astype(np.float64)
         uv = np.stack([kp[..., 0] * w - 0.5, kp[..., 1] * h - 0.5], axis=-1)
         return {
-            "presence": torch.sigmoid(out["presence_logit"][0]).numpy(),
+            "presence": _sigmoid(out["presence_logit"][0]),
             "uv": uv,
-            "visibility": torch.sigmoid(out["vis_logit"][0]).numpy(),
+            "visibility": _sigmoid(out["vis_logit"][0]),
             # Laplace scale b -> standard deviation sqrt(2) b.
-            "sigma_px": math.sqrt(2.0) * np.exp(out["log_sigma"][0].numpy().astype(np.float64)),
+            "sigma_px": math.sqrt(2.0) * np.exp(out["log_sigma"][0].astype(np.float64)),
         }
 
     def select(self, net: dict, k: int) -> np.ndarray:

@@ -25,7 +25,7 @@ def estimator_from_config(cfg: TnnmoPerceptionConfig, camera: Camera):
 
     Also what each real-time estimator instance runs.  A missing checkpoint is a one-line ``ConfigError``.
     """
-    from vitlctl.perception.estimator import TnnmoEstimator
+    from vitlctl.perception.estimator import BackendError, TnnmoEstimator
 
     try:
         return TnnmoEstimator(
@@ -35,9 +35,12 @@ def estimator_from_config(cfg: TnnmoPerceptionConfig, camera: Camera):
             weighted_pnp=cfg.weighted_pnp,
             min_points=cfg.min_points, max_rms_px=cfg.max_rms_px, cov_scale=cfg.cov_scale, threads=cfg.threads,
             ship_reference_m=cfg.ship_reference_m, T_BC=camera.T_BC, check_envelope=cfg.check_envelope,
+            backend=cfg.backend,
         )
     except FileNotFoundError as exc:
         raise ConfigError(f"perception.checkpoint: {exc}") from None
+    except BackendError as exc:
+        raise ConfigError(str(exc)) from None
 
 
 class TnnmoFrameEstimator:

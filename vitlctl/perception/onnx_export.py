@@ -55,6 +55,34 @@ def export_onnx(model: Tnnmo, path: str | Path) -> Path:
     return path
 
 
+def cached_export(model: Tnnmo, checkpoint: str | Path, cache_dir: str | Path | None = None) -> Path:
+    """The ONNX graph of ``model`` (the weights of ``checkpoint``), exported once per checkpoint content: in
+    ``cache_dir`` (default ``$VITLCTL_CACHE`` or ``~/.cache/vitlctl``) under ``onnx/<sha256 of the file>.onnx``.
+    The export is written beside and renamed, so a reader never sees half a file."""
+    import hashlib
+    import os
+
+    digest = hashlib.sha256(Path(checkpoint).read_bytes()).hexdigest()[:16]
+    root = Path(cache_dir or os.environ.get("VITLCTL_CACHE") or Path.home() / ".cache" / "vitlctl")
+    path = root / "onnx" / f"{digest}-opset{OPSET}.onnx"
+    if not path.exists():
+        tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.onnx")
+        export_onnx(model, tmp)
+        os.replace(tmp, path)
+    return path
+
+
+def session(path: str | Path, threads: int = 0):
+    """An onnxruntime CPU session of the exported graph; ``threads`` intra-op threads (0: onnxruntime's)."""
+    import onnxruntime as ort
+
+    opts = ort.SessionOptions()
+    if threads > 0:
+        opts.intra_op_num_threads = threads
+        opts.inter_op_num_threads = 1
+    return ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+
+
 def torch_outputs(model: Tnnmo, frames: np.ndarray) -> dict[str, np.ndarray]:
     with torch.no_grad():
         out = model(torch.from_numpy(frames))
@@ -63,12 +91,7 @@ def torch_outputs(model: Tnnmo, frames: np.ndarray) -> dict[str, np.ndarray]:
 
 def onnx_outputs(path: str | Path, frames: np.ndarray) -> dict[str, np.ndarray]:
     """Run the exported graph with onnxruntime (CPU)."""
-    import onnxruntime as ort
-
-    opts = ort.SessionOptions()
-    opts.intra_op_num_threads = 2
-    sess = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
-    res = sess.run(list(OUTPUTS), {"frames": frames})
+    res = session(path, threads=2).run(list(OUTPUTS), {"frames": frames})
     return dict(zip(OUTPUTS, res))
 
 
