@@ -1,6 +1,8 @@
 """The shipped TNN-MO checkpoint through the estimator: accuracy on fixed held-out frames, bad frames,
 ONNX export, and the ``perception=tnnmo`` flight node."""
 
+import json
+
 import numpy as np
 import pytest
 
@@ -202,3 +204,15 @@ def test_the_evaluation_counts_correct_fixes_and_gross_errors_apart(estimator, r
     assert 2.0 < res["landing_range_m_median"] < res["range_m_median"]  # the landing spot is nearer than the reference
     assert res["position_error_pct_landing_range_median"] > res["position_error_pct_range_median"]
     assert res["position_error_m_median"] < 0.1
+
+
+def test_bench_network_times_the_forward_pass_and_refuses_a_bad_backend(cli, tmp_path):
+    out = tmp_path / "net.json"
+    r = cli("bench", "network", "--backends", "torch", "--frames", "3", "--json", str(out))
+    assert r.returncode == 0, r.stdout + r.stderr
+    (row,) = json.loads(out.read_text())["rows"]
+    assert (row["backend"], row["threads"], row["frames"]) == ("torch", 1, 3)
+    assert 0 < row["median_ms"] <= row["p90_ms"] <= row["max_ms"] < 5000
+    assert "bench network" in r.stdout and "torch" in r.stdout
+    r = cli("bench", "network", "--backends", "torch,tensorrt")
+    assert r.returncode == 2 and r.stderr.strip() == "error: --backends: tensorrt; each one of torch, onnxruntime"

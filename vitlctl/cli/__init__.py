@@ -51,6 +51,7 @@ def _register_commands() -> None:
     bench_app.command("dkf")(bench.bench_dkf_cmd)
     bench_app.command("accuracy", context_settings=PASS_THROUGH)(bench.bench_accuracy_cmd)
     bench_app.command("inference", context_settings=PASS_THROUGH)(bench.bench_inference_cmd)
+    bench_app.command("network", context_settings=PASS_THROUGH)(bench.bench_network_cmd)
     app.command("soak", context_settings=PASS_THROUGH)(soak.soak)
     campaign_app.command("faults", context_settings=PASS_THROUGH)(campaign.campaign_faults)
     app.command("report")(report.report)

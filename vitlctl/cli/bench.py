@@ -1,4 +1,4 @@
-"""``vitlctl bench loop|dkf|accuracy|inference``: each prints a table and writes JSON.
+"""``vitlctl bench loop|dkf|accuracy|inference|network``: each prints a table and writes JSON.
 
 ``bench render`` is the renderers' own (``vitlctl/render/cli.py``); ``vitlctl/cli/__init__.py`` mounts them all
 on ``bench``.
@@ -234,3 +234,91 @@ def _plot_throughput_delay(result: dict, path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def bench_network_cmd(
+    ctx: typer.Context,
+    backends: str = typer.Option("torch,onnxruntime", help="Backends to time: torch, onnxruntime (comma-separated)."),
+    threads: str = typer.Option("1", help="Intra-op thread counts to time each backend with: N or A,B,..."),
+    frames: int = typer.Option(30, help="Rendered frames timed per configuration (after 3 warm-up passes)."),
+    json_path: Path = typer.Option(None, "--json", help="Write the figures to this JSON file."),
+):
+    """One frame's TNN-MO forward pass, per backend and thread count: the estimator's network time (what an instance
+    spends on a frame besides the PnP), on mesh frames of the mission's envelope.
+
+    Extra arguments are config overrides (``perception.checkpoint=...``).  A thread count applies to the process
+    (torch's is process-wide): of several configurations, each runs in a child process of its own.
+    """
+    import multiprocessing as mp
+
+    names = [b.strip() for b in backends.split(",") if b.strip()]
+    bad = [b for b in names if b not in ("torch", "onnxruntime")]
+    if bad or not names:
+        fail(f"--backends: {', '.join(bad) or 'none given'}; each one of torch, onnxruntime")
+    try:
+        counts = [int(x) for x in threads.split(",")]
+    except ValueError:
+        fail(f"--threads: {threads!r} is not N or A,B,...")
+    if any(n < 1 for n in counts) or frames < 1:
+        fail("--threads and --frames: each must be >= 1")
+    overrides, _ = split_args(list(ctx.args))
+    _cfg, typed = validated(["perception=tnnmo", *overrides])
+    rows = []
+    ctx_mp = mp.get_context("spawn")
+    with ProgressLog("bench network", len(names) * len(counts)) as prog:
+        for b in names:
+            for n in counts:
+                prog.update(len(rows), f"{b} on {n} thread{'s' if n > 1 else ''}")
+                job = (typed.perception.checkpoint, b, n, frames)
+                if len(names) * len(counts) == 1:  # one configuration: its thread count is this process's own
+                    got = _time_network(*job)
+                else:
+                    with ctx_mp.Pool(1) as pool:
+                        got = pool.apply(_time_network, job)
+                if isinstance(got, str):
+                    fail(got)
+                rows.append(got)
+    table = Table(title=f"bench network (TNN-MO forward pass, {frames} frames each)")
+    for col in ("backend", "threads", "median ms", "p90 ms", "max ms", "frames/s"):
+        table.add_column(col, justify="right")
+    for r in rows:
+        table.add_row(r["backend"], str(r["threads"]), f"{r['median_ms']:.1f}", f"{r['p90_ms']:.1f}",
+                      f"{r['max_ms']:.1f}", f"{1e3 / r['median_ms']:.1f}")
+    console.print(table)
+    if json_path is not None:
+        json_path.parent.mkdir(parents=True, exist_ok=True)
+        json_path.write_text(json.dumps({"frames": frames, "checkpoint": typed.perception.checkpoint, "rows": rows},
+                                        indent=2))
+        console.print(f"wrote {json_path}")
+
+
+def _time_network(checkpoint: str, backend: str, threads: int, frames: int):
+    """In a child process: the forward-pass times of one backend on ``threads`` threads (a dict), or the one-line
+    reason it cannot run (a str)."""
+    import time
+    import warnings
+
+    import numpy as np
+
+    warnings.filterwarnings("ignore")  # the ONNX exporter's tracer warnings (the export is checked in the tests)
+    from vitlctl.config.renderer import MeshRendererConfig
+    from vitlctl.perception.data import EVAL_SEED, MISSION_ENVELOPE, render_sample
+    from vitlctl.perception.estimator import BackendError, TnnmoEstimator
+    from vitlctl.render.mesh import MeshRenderer
+
+    try:
+        est = TnnmoEstimator(checkpoint, threads=threads, backend=backend)
+    except (BackendError, FileNotFoundError) as exc:
+        return str(exc).splitlines()[0]
+    renderer = MeshRenderer(MeshRendererConfig())
+    imgs = [render_sample(renderer, MISSION_ENVELOPE, EVAL_SEED + 100 + i, 0).image for i in range(min(frames, 8))]
+    for img in imgs[:3]:
+        est.network(img)
+    ms = []
+    for i in range(frames):
+        t = time.perf_counter()
+        est.network(imgs[i % len(imgs)])
+        ms.append(1e3 * (time.perf_counter() - t))
+    a = np.asarray(ms)
+    return {"backend": backend, "threads": threads, "median_ms": float(np.median(a)),
+            "p90_ms": float(np.percentile(a, 90)), "max_ms": float(a.max()), "frames": frames}
