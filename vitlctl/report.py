@@ -47,12 +47,13 @@ class RunData:
 def load_run(run_dir: str | Path) -> RunData:
     """Read a run folder; an unfinished MCAP (killed flight) is recovered up to its last chunk, a corrupt chunk is
     skipped and counted (``health``).  ``FileNotFoundError`` / ``ValueError``: one line naming the file."""
+    from vitlctl.records.reader import run_folder_problem
+
     run_dir = Path(run_dir)
-    if not run_dir.is_dir():
-        raise FileNotFoundError(f"{run_dir}: not a run folder")
+    problem = run_folder_problem(run_dir)
+    if problem is not None:
+        raise FileNotFoundError(problem)
     mcap = run_dir / "flight.mcap"
-    if not mcap.is_file():
-        raise FileNotFoundError(f"{run_dir}: no flight.mcap in the run folder")
     cfg_path = run_dir / "config.yaml"
     config = yaml.safe_load(cfg_path.read_text()) if cfg_path.is_file() else {}
     topics, health = read_log_arrays(mcap, recover=True)  # one pass, finished or not

@@ -79,19 +79,27 @@ def gui_command(
     Extra arguments are config overrides (``+mission=outback``, ``renderer=gaussian``, ``viewer.trail_s=30``);
     flights started from the GUI use them and write normal run folders.
     """
+    from vitlctl.records.reader import run_folder_problem
+
+    overrides = [a for a in ctx.args if not a.startswith("-")]
+    try:  # what is wrong with the command line is said before the GUI, the network and the flight load
+        _, typed = load(overrides)
+    except ConfigError as exc:
+        _fail(str(exc))
+    if port is not None and not 0 <= port <= 65535:
+        _fail(f"--port: must be in 0..65535, got {port}")
+    if replay is not None and run_folder_problem(replay) is not None:
+        _fail(run_folder_problem(replay))
+
     from vitlctl.gui.app import GuiApp
     from vitlctl.gui.auth import UnguardedServer
     from vitlctl.gui.replay import load_replay
     from vitlctl.pipeline import build_flight
 
-    overrides = [a for a in ctx.args if not a.startswith("-")]
     try:
-        _, typed = load(overrides)
         build_flight(typed)
     except ConfigError as exc:
         _fail(str(exc))
-    if port is not None and not 0 <= port <= 65535:
-        _fail(f"--port: must be in 0..65535, got {port}")
     rep = None
     if replay is not None:
         try:

@@ -448,3 +448,13 @@ def read_log(path: str | Path, topics: list[str] | None = None, recover: bool = 
                 start = first
             walk.walk(start)
     return LogContents(walk.rows, walk.log_ns, walk.health())
+
+
+def run_folder_problem(run_dir: str | Path) -> str | None:
+    """Why ``run_dir`` is no run folder with a log (one line), or ``None``: cheap, before anything is read."""
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        return f"{run_dir}: not a run folder"
+    if not (run_dir / "flight.mcap").is_file():
+        return f"{run_dir}: no flight.mcap in the run folder"
+    return None
