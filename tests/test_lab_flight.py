@@ -124,10 +124,12 @@ def test_a_bench_flight_of_the_lab_vehicle_arms_only_after_the_preflight(cli, tm
         arms = [c for c in ap.commands(400) if c.params[0] == 1.0]  # MAV_CMD_COMPONENT_ARM_DISARM, arm
         disarms = [c for c in ap.commands(400) if c.params[0] == 0.0]
         setpoints = ap.attitude_setpoints()
+        assert m["stop_reason"] == "mission_complete" and arms and disarms, (m["stop_reason"], m["events"])
         armed_at, disarmed_at = arms[0].t_rx, disarms[-1].t_rx
         in_flight = [s for s in setpoints if armed_at < s.t_rx < disarmed_at]
         thrust_before = [s.thrust for s in setpoints if s.t_rx < armed_at]
         was_armed, mode_end = ap.armed, ap.mode
+    assert len(in_flight) > 100 and "camera" in m["timing"], (len(in_flight), m["timing"])
     rate = (len(in_flight) - 1) / (in_flight[-1].t_rx - in_flight[0].t_rx)
     print(f"flown {m['duration_s']:.1f} s; preflight {[(d['device'], round(d['rate_hz'] or 0, 1)) for d in m['preflight']]}; "
           f"arm {arms[0].t_rx - setpoints[0].t_rx:.2f} s after the first setpoint, {len(in_flight)} setpoints armed at "

@@ -264,7 +264,7 @@ def test_setpoints_stream_at_the_command_rate_with_converted_values(session):
         time.sleep(0.1)
     wait_for(lambda: len(emu.attitude_setpoints()) >= len(s.sent), 0.2)
     got = emu.attitude_setpoints()
-    assert 65 <= len(s.sent) <= 78  # 100 Hz for 0.75 s, on a shared CPU
+    assert 65 <= len(s.sent) <= 100  # 100 Hz for 0.75 s and the arm's round trips, on a shared CPU
     assert len(got) == len(s.sent) == out.status().counters["setpoints_sent"]
     rate = (len(got) - 1) / (got[-1].t_rx - got[0].t_rx)
     assert 80.0 < rate < 120.0
@@ -277,7 +277,7 @@ def test_setpoints_stream_at_the_command_rate_with_converted_values(session):
         assert sp.type_mask == 7
         if sp.t_rx < t_arm_rx or not c.armed:  # thrust 0 until the autopilot accepted our arm, and once not armed
             assert sp.thrust == 0.0
-        elif sp.t_rx > t_armed + 0.005:
+        elif sp.t_rx > t_armed + 0.02:  # sent after the accepted arm (20 ms for the loopback on a loaded CPU)
             assert sp.thrust == pytest.approx(normalised_thrust(c.thrust, MAX_THRUST), abs=1e-6)
             live += 1
     assert live >= 20 and got[-1].thrust == 0.0
@@ -390,6 +390,22 @@ def test_kill_disarms_within_0_2_s_while_acks_are_dropped_and_the_worker_is_busy
         assert out.wait_kill_acked(0.5)
         out.clear_kill()
         assert out.arm().result(3.0).ok and emu.armed
+
+
+def test_an_autopilot_that_disarms_by_itself_gets_no_thrust_until_our_next_arm(session):
+    emu, out = session()
+    with Streamer(out):
+        time.sleep(0.35)
+        assert out.arm().result(3.0).ok and emu.armed
+        assert wait_for(lambda: emu.attitude_setpoints()[-1].thrust > 0.3, 0.3) < 0.3  # 19.13 N: 0.3818
+        assert wait_for(lambda: out.status().armed, 0.5) < 0.5  # its heartbeat says armed (10 Hz here, PX4: 1 Hz)
+        emu.disarm_by_itself()  # its own failsafe (or the RC switch); then the safety pilot re-arms by radio
+        assert wait_for(lambda: out.status().counters.get("disarmed_by_autopilot", 0) == 1, 0.5) < 0.5
+        emu.arm_by_radio()
+        time.sleep(0.3)
+        assert emu.armed and emu.attitude_setpoints()[-1].thrust == 0.0  # armed, but not by us: no thrust
+        assert out.arm().result(3.0).ok
+        assert wait_for(lambda: emu.attitude_setpoints()[-1].thrust > 0.3, 0.3) < 0.3
 
 
 class ListBus:

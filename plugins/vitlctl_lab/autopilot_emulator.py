@@ -14,8 +14,8 @@ It does, on one thread, what the motor output relies on PX4 for:
   ``COM_OF_LOSS_T`` failsafe), counted in ``offboard_losses``;
 * records every ``SET_ATTITUDE_TARGET`` / ``SET_ACTUATOR_CONTROL_TARGET`` (arrival time, stamp, values), every
   command and the peer's heartbeats, for tests;
-* can be told to drop ACKs (``drop_acks(n)``: the next n; ``None``: all until ``drop_acks(0)``) and to arm as
-  a safety pilot's radio would (``arm_by_radio()``).
+* can be told to drop ACKs (``drop_acks(n)``: the next n; ``None``: all until ``drop_acks(0)``), to arm as
+  a safety pilot's radio would (``arm_by_radio()``) and to disarm by itself (``disarm_by_itself()``).
 """
 
 from __future__ import annotations
@@ -136,6 +136,12 @@ class AutopilotEmulator:
         """Arm as the safety pilot's radio would (no command, no ACK)."""
         with self._lock:
             self.armed = True
+
+    def disarm_by_itself(self) -> None:
+        """Disarm as its own failsafe or the RC kill switch would (no command, no ACK)."""
+        with self._lock:
+            self.armed = False
+            self.t_disarmed = time.monotonic()
 
     @property
     def mode(self) -> str:

@@ -10,8 +10,8 @@ The flight computer is a MAVLink component of the vehicle (default: system 1, co
   the commanded attitude ``R_c`` as a NED/FRD quaternion and the collective thrust normalised by
   ``max_thrust_n``; body rates ignored, type_mask 7) or ``SET_ACTUATOR_CONTROL_TARGET``
   (``setpoint=actuators``: rotor speed / ``max_rotor_speed_rad_s`` per motor, in the autopilot's motor order).
-  While the command is not armed, until the autopilot has accepted our arm (and after an accepted disarm), or
-  after a kill, the thrust (all motors) is sent as 0;
+  While the command is not armed, until the autopilot has accepted our arm (and after an accepted disarm, or once
+  its heartbeat goes from armed to disarmed), or after a kill, the thrust (all motors) is sent as 0;
 * **offboard and arm**: ``arm()`` is refused unless the preflight check passes (``MotorOutput``'s gate) and the
   setpoint stream has run for ``offboard_stream_min_s`` (PX4 enables offboard only after more than a second
   of it) without a gap over ``stream_timeout_s``; then ``MAV_CMD_DO_SET_MODE`` (param1 = 1,
@@ -171,6 +171,7 @@ class MavlinkOutput(MotorOutput):
         self._kill_thread: threading.Thread | None = None
         self._kill_lock = threading.Lock()
         self._armed_ok = threading.Event()  # our arm was accepted (and no disarm or kill since): thrust goes out
+        self._hb_armed = False  # the latest heartbeat said armed
 
     # -- link ------------------------------------------------------------------------------------------------
     def start(self) -> None:
@@ -261,6 +262,13 @@ class MavlinkOutput(MotorOutput):
                     self._counters["heartbeats_received"] += 1
                     self._cv.notify_all()
                 armed = bool(msg.base_mode & m.MAV_MODE_FLAG_SAFETY_ARMED)
+                if self._hb_armed and not armed and self._armed_ok.is_set():
+                    # the autopilot disarmed by itself (its failsafe, the RC switch): thrust waits for our next
+                    # accepted arm, even where the safety pilot re-arms by radio (a heartbeat that still says
+                    # disarmed just after our arm is no transition: it was never seen armed)
+                    self._armed_ok.clear()
+                    self._count("disarmed_by_autopilot")
+                self._hb_armed = armed
                 if armed and self.killed and self._kill_acked.is_set() and now > self._kill_acked_t:
                     self._count("rekills")
                     self._start_kill()

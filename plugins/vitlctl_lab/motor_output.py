@@ -185,6 +185,7 @@ class MotorOutputSummary:
     details: list[str] = field(default_factory=list)  # the last few non-accepted outcomes, one line each
     driver: dict[str, Any] = field(default_factory=dict)  # the driver's status counters
     left_armed: bool = False  # the flight stopped with the hardware armed (see MotorOutputNode.close)
+    pending_at_close: int = 0  # requests still unanswered when the link closed
 
     def as_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -237,6 +238,8 @@ class MotorOutputNode(Node):
         self.counts.driver = dict(st.counters, killed=st.killed, kill_acked=st.kill_acked)
         self.output.close()
         self._started = False
+        self._settle()  # what the close abandoned (a cancelled request) is counted as no_ack
+        self.counts.pending_at_close = len(self._pending)  # still running in the driver's worker: never answered
 
     def _start(self) -> None:
         if not self._started:

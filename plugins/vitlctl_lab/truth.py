@@ -9,7 +9,8 @@ and publishes, for each pose, a ``State``:
   offset removed, then mapped into S);
 * ``v``: the least-squares slope of the last ``velocity_window`` positions against their capture times
   (``vitlctl.core.sensors.ls_slope``, as ``estimator=mocap`` does);
-* ``omega``: the body rate ``log(R_prev^T R) / dt`` between consecutive poses;
+* ``omega``: the body rate ``log(R_ref^T R) / dt`` against the last pose at least ``OMEGA_MIN_DT_S`` older (a
+  burst of poses stamped on arrival, microseconds apart, would divide the attitude noise by microseconds);
 * ``on_ground``: the body within ``ground_margin_m`` of its resting height (``vehicle.gear_height_m``) above the
   deck;
 * ``rotor_speed`` and ``specific_force``: not observed by motion capture; NaN (the safety checks read neither).
@@ -30,6 +31,7 @@ from vitlctl.nodes.estimators import marker_to_body_in_ship
 
 VELOCITY_WINDOW = 10  # poses in the velocity fit: 50 ms at Vicon's 200 Hz, 100 ms at 100 Hz
 GROUND_MARGIN_M = 0.02
+OMEGA_MIN_DT_S = 0.002  # the shortest interval the body rate is taken over (a 500 Hz capture system's period)
 
 
 class MocapTruthNode(Node):
@@ -50,6 +52,8 @@ class MocapTruthNode(Node):
         self.out_of_order = 0
         self.published = 0
         self._last: tuple[float, np.ndarray] | None = None
+        self._omega_ref: tuple[float, np.ndarray] | None = None  # the pose the body rate is taken against
+        self._omega = np.zeros(3)
         self._pending: list[State] = []
         self._unobserved = np.full(4, np.nan), np.full(3, np.nan)
 
@@ -63,10 +67,15 @@ class MocapTruthNode(Node):
         self.count += 1
         n = min(self.count, self.n_win)
         v = ls_slope(self.ts, self.xs, n) if n >= 2 else np.zeros(3)
-        omega = np.zeros(3) if self._last is None else so3.log(self._last[1].T @ r) / (msg.t - self._last[0])
+        ref = self._omega_ref
+        if ref is None:
+            self._omega_ref = (msg.t, r)
+        elif msg.t - ref[0] >= OMEGA_MIN_DT_S:
+            self._omega = so3.log(ref[1].T @ r) / (msg.t - ref[0])
+            self._omega_ref = (msg.t, r)
         self._last = (msg.t, r)
         rotor, force = self._unobserved
-        self._pending.append(State(msg.t, x, v, r, omega, rotor, force, bool(x[2] <= self.rest_height)))
+        self._pending.append(State(msg.t, x, v, r, self._omega.copy(), rotor, force, bool(x[2] <= self.rest_height)))
 
     def tick(self, t: float, bus: Bus) -> None:
         for s in self._pending:

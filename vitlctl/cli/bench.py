@@ -263,6 +263,8 @@ def bench_network_cmd(
         fail("--threads and --frames: each must be >= 1")
     overrides, _ = split_args(list(ctx.args))
     _cfg, typed = validated(["perception=tnnmo", *overrides])
+    if not hasattr(typed.perception, "checkpoint"):
+        fail("bench network times TNN-MO: leave perception=tnnmo (set perception.checkpoint=... for other weights)")
     rows = []
     ctx_mp = mp.get_context("spawn")
     with ProgressLog("bench network", len(names) * len(counts)) as prog:

@@ -116,11 +116,17 @@ class TnnmoEstimator:
         self._session = None
         if backend == "onnxruntime":  # the same graph, exported once per checkpoint, run by onnxruntime
             try:
+                import onnxruntime  # noqa: F401 - before a multi-second export, not after it
+
                 from vitlctl.perception.onnx_export import cached_export, session
                 self._session = session(cached_export(self.model, path), threads)
             except ImportError as exc:
                 raise BackendError(f"perception.backend=onnxruntime: {exc.name} is not installed (pip install -e "
                                    f"'.[deploy]')") from None
+            except (OSError, RuntimeError) as exc:  # the cache cannot be written, the export or the session failed
+                raise BackendError(f"perception.backend=onnxruntime: {type(exc).__name__}: "
+                                   f"{str(exc).splitlines()[0] if str(exc) else ''} (the export cache is "
+                                   f"$VITLCTL_CACHE or ~/.cache/vitlctl)") from None
         elif backend != "torch":
             raise BackendError(f"perception.backend: {backend!r}; one of torch, onnxruntime")
         if K is None or T_BC is None:

@@ -56,19 +56,28 @@ def export_onnx(model: Tnnmo, path: str | Path) -> Path:
 
 
 def cached_export(model: Tnnmo, checkpoint: str | Path, cache_dir: str | Path | None = None) -> Path:
-    """The ONNX graph of ``model`` (the weights of ``checkpoint``), exported once per checkpoint content: in
-    ``cache_dir`` (default ``$VITLCTL_CACHE`` or ``~/.cache/vitlctl``) under ``onnx/<sha256 of the file>.onnx``.
+    """The ONNX graph of ``model`` (the weights of ``checkpoint``), exported once per checkpoint content (and per
+    version of the model's code, this exporter and torch): in ``cache_dir`` (default ``$VITLCTL_CACHE`` or
+    ``~/.cache/vitlctl``) under ``onnx/<sha256>.onnx``.
     The export is written beside and renamed, so a reader never sees half a file."""
     import hashlib
     import os
 
-    digest = hashlib.sha256(Path(checkpoint).read_bytes()).hexdigest()[:16]
+    import vitlctl.perception.model as model_code
+
+    h = hashlib.sha256(Path(checkpoint).read_bytes())
+    for code in (model_code.__file__, __file__):  # the graph holds the code's maths too (downsampling, outputs)
+        h.update(Path(code).read_bytes())
+    h.update(f"{torch.__version__} opset {OPSET}".encode())
     root = Path(cache_dir or os.environ.get("VITLCTL_CACHE") or Path.home() / ".cache" / "vitlctl")
-    path = root / "onnx" / f"{digest}-opset{OPSET}.onnx"
+    path = root / "onnx" / f"{h.hexdigest()[:16]}.onnx"
     if not path.exists():
         tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.onnx")
-        export_onnx(model, tmp)
-        os.replace(tmp, path)
+        try:
+            export_onnx(model, tmp)
+            os.replace(tmp, path)
+        finally:
+            tmp.unlink(missing_ok=True)
     return path
 
 
