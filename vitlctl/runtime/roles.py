@@ -140,104 +140,111 @@ def run_nodes(spec: ProcessSpec) -> None:
             detail = mission.failsafe.detail if mission.failsafe is not None else "the mission's last phase ended"
             pub.send("events", Event(t, ended, detail))
 
-    while True:
-        if not by_imu:
-            clock.sleep_until(k * rt.dt_s)
-            if not catching_up and clock.now() - k * rt.dt_s > IMU_GAP_TICKS * rt.dt_s:
-                # resuming from a stall (SIGSTOP, faults=plant_stall): the ticks it missed are run now, each on the
-                # inputs that had come by its time (the physics flew on under the commands), and what they would
-                # send, stamped in the past, is dropped, as a stalled sensor driver resumes at the present
-                catching_up = True
-        for sub in others:
-            for topic, msg in sub.drain():
-                arrival = clock.now()
-                if topic == "fix":
-                    fix_delays.append(arrival - msg.t)  # capture -> arrival at the filter
-                if catching_up:  # what came while the process was stopped, applied in its time order
-                    queued.append((float(getattr(msg, "t", 0.0)), topic, msg, arrival))
-                    continue
-                bus.deliver_local(topic, msg, arrival)  # as it arrived: a fix stamped later was never captured
-        if by_imu:
-            m = tick_sub.recv(timeout_ms=20)
-            if m is not None:
-                topic, msg = m
-                if topic == "imu":
-                    bus.now = msg.t
-                bus.deliver_local(topic, msg)
-                if topic == "imu":
-                    last_tick = msg.t
-                    tick(msg.t, round(msg.t / rt.dt_s))  # the sample is the tick: its index on the 5 ms grid
-                    if clock.now() - msg.t > 2 * rt.dt_s:  # the command left more than a period after it was due
-                        late += 1
-            elif last_tick is not None and clock.now() - last_tick > IMU_GAP_TICKS * rt.dt_s:
-                # no IMU sample: the nodes tick on the wall clock meanwhile (the failsafe's IMU watchdog, the
-                # filter's bridge over the gap), on the 5 ms grid
-                k_now = int(clock.now() / rt.dt_s)
-                last_tick = k_now * rt.dt_s
-                bus.now = last_tick
-                tick(last_tick, k_now)
-                gap_ticks += 1
-        else:
-            behind = clock.now() - k * rt.dt_s
-            if behind > rt.dt_s and not catching_up:
-                late += 1
-            t_k = k * rt.dt_s
-            if catching_up:
-                queued.sort(key=lambda q: q[0])
-                while queued and queued[0][0] <= t_k:
-                    _t, topic, msg, arrival = queued.pop(0)
-                    bus.deliver_local(topic, msg, arrival)
-                if behind <= 2 * rt.dt_s:  # caught up: what is left is delivered as it came
-                    catching_up = False
-                    for _t, topic, msg, arrival in queued:
+    try:
+        while True:
+            if not by_imu:
+                clock.sleep_until(k * rt.dt_s)
+                if not catching_up and clock.now() - k * rt.dt_s > IMU_GAP_TICKS * rt.dt_s:
+                    # resuming from a stall (SIGSTOP, faults=plant_stall): the ticks it missed are run now, each on the
+                    # inputs that had come by its time (the physics flew on under the commands), and what they would
+                    # send, stamped in the past, is dropped, as a stalled sensor driver resumes at the present
+                    catching_up = True
+            for sub in others:
+                for topic, msg in sub.drain():
+                    arrival = clock.now()
+                    if topic == "fix":
+                        fix_delays.append(arrival - msg.t)  # capture -> arrival at the filter
+                    if catching_up:  # what came while the process was stopped, applied in its time order
+                        queued.append((float(getattr(msg, "t", 0.0)), topic, msg, arrival))
+                        continue
+                    bus.deliver_local(topic, msg, arrival)  # as it arrived: a fix stamped later was never captured
+            if by_imu:
+                m = tick_sub.recv(timeout_ms=20)
+                if m is not None:
+                    topic, msg = m
+                    if topic == "imu":
+                        bus.now = msg.t
+                    bus.deliver_local(topic, msg)
+                    if topic == "imu":
+                        last_tick = msg.t
+                        tick(msg.t, round(msg.t / rt.dt_s))  # the sample is the tick: its index on the 5 ms grid
+                        if clock.now() - msg.t > 2 * rt.dt_s:  # the command left more than a period after it was due
+                            late += 1
+                elif last_tick is not None and clock.now() - last_tick > IMU_GAP_TICKS * rt.dt_s:
+                    # no IMU sample: the nodes tick on the wall clock meanwhile (the failsafe's IMU watchdog, the
+                    # filter's bridge over the gap), on the 5 ms grid
+                    k_now = int(clock.now() / rt.dt_s)
+                    last_tick = k_now * rt.dt_s
+                    bus.now = last_tick
+                    tick(last_tick, k_now)
+                    gap_ticks += 1
+            else:
+                behind = clock.now() - k * rt.dt_s
+                if behind > rt.dt_s and not catching_up:
+                    late += 1
+                t_k = k * rt.dt_s
+                if catching_up:
+                    queued.sort(key=lambda q: q[0])
+                    while queued and queued[0][0] <= t_k:
+                        _t, topic, msg, arrival = queued.pop(0)
                         bus.deliver_local(topic, msg, arrival)
-                    queued.clear()
-                else:
-                    caught_up_ticks += 1
-                    saved, bus.pub = bus.pub, _NoSend
-                    tick(t_k, k)
-                    bus.pub = saved
-                    k += 1
-                    continue
-            tick(t_k, k)
-            bus.flush_due()
-            k += 1
-        now = clock.now()
-        stop = False
-        for _topic, cm in control.drain():  # every turn: a kill acts within a tick
-            if cm.kind == "stop":
-                stop = True
-            elif cm.kind == "land" and mission is not None:  # the operator's Land: finish the move, hover, land
-                mission.request_land()
-            elif cm.kind == "kill" and not killed:
-                killed = kill_nodes(nodes, now, cm.detail)
-                if killed:
-                    bus.publish("events", Event(now, KILLED, f"motors cut ({cm.detail}): {', '.join(killed)}"))
-        if stop:  # the devices close before the last status, which then says how they were left
-            for n in nodes:
-                if callable(getattr(n, "close", None)):
-                    n.close()
-        if now >= next_status or stop:  # the last status goes out as it stops: its nodes' final summaries
-            next_status = now + 1.0 / rt.status_rate_hz
-            vals: dict = ({"imu_samples": ticks - gap_ticks, "deadline_misses_200hz": late, "imu_gap_ticks": gap_ticks}
-                          if by_imu else {"ticks": ticks, "late_ticks": late, "caught_up_ticks": caught_up_ticks})
-            if fix_delays:
-                d = np.asarray(fix_delays)
-                vals.update({"fixes": int(d.size), "delay_mean_s": float(d.mean()),
-                             "delay_p50_s": float(np.percentile(d, 50)), "delay_p95_s": float(np.percentile(d, 95))})
-            vals["t_s"] = now  # flight time of this status: how long it flew, even where the log stopped short
-            vals["queue_dropped"] = sum(sub.dropped for _topics, sub in subs)  # the queue limits' drops, counted
-            if mission is not None:
-                vals["phase"] = mission.phase
-                vals["end_s"] = mission.end_s + mission.t_offset  # the mission's end in flight time (progress lines)
-            vals.update(_summaries(nodes))
-            if spec.process.role.rt_priority:
-                vals["rt_priority"] = spec.rt_granted  # 0: the OS did not grant SCHED_FIFO
-            if spec.clock_offset_s:
-                vals["clock_offset_s"] = spec.clock_offset_s  # its machine's clock to the flight's (two machines)
-            _status(pub, clock, name, vals)
-        if stop:
-            break
+                    if behind <= 2 * rt.dt_s:  # caught up: what is left is delivered as it came
+                        catching_up = False
+                        for _t, topic, msg, arrival in queued:
+                            bus.deliver_local(topic, msg, arrival)
+                        queued.clear()
+                    else:
+                        caught_up_ticks += 1
+                        saved, bus.pub = bus.pub, _NoSend
+                        tick(t_k, k)
+                        bus.pub = saved
+                        k += 1
+                        continue
+                tick(t_k, k)
+                bus.flush_due()
+                k += 1
+            now = clock.now()
+            stop = False
+            for _topic, cm in control.drain():  # every turn: a kill acts within a tick
+                if cm.kind == "stop":
+                    stop = True
+                elif cm.kind == "land" and mission is not None:  # the operator's Land: finish the move, hover, land
+                    mission.request_land()
+                elif cm.kind == "kill" and not killed:
+                    killed = kill_nodes(nodes, now, cm.detail)
+                    if killed:
+                        bus.publish("events", Event(now, KILLED, f"motors cut ({cm.detail}): {', '.join(killed)}"))
+            if stop:  # the devices close before the last status, which then says how they were left
+                for n in nodes:
+                    if callable(getattr(n, "close", None)):
+                        n.close()
+            if now >= next_status or stop:  # the last status goes out as it stops: its nodes' final summaries
+                next_status = now + 1.0 / rt.status_rate_hz
+                vals: dict = ({"imu_samples": ticks - gap_ticks, "deadline_misses_200hz": late,
+                               "imu_gap_ticks": gap_ticks}
+                              if by_imu else {"ticks": ticks, "late_ticks": late, "caught_up_ticks": caught_up_ticks})
+                if fix_delays:
+                    d = np.asarray(fix_delays)
+                    vals.update({"fixes": int(d.size), "delay_mean_s": float(d.mean()),
+                                 "delay_p50_s": float(np.percentile(d, 50)),
+                                 "delay_p95_s": float(np.percentile(d, 95))})
+                vals["t_s"] = now  # flight time of this status: how long it flew, even where the log stopped short
+                vals["queue_dropped"] = sum(sub.dropped for _topics, sub in subs)  # the queue limits' drops, counted
+                if mission is not None:
+                    vals["phase"] = mission.phase
+                    vals["end_s"] = mission.end_s + mission.t_offset  # the mission's end in flight time (progress)
+                vals.update(_summaries(nodes))
+                if spec.process.role.rt_priority:
+                    vals["rt_priority"] = spec.rt_granted  # 0: the OS did not grant SCHED_FIFO
+                if spec.clock_offset_s:
+                    vals["clock_offset_s"] = spec.clock_offset_s  # its machine's clock to the flight's (two machines)
+                _status(pub, clock, name, vals)
+            if stop:
+                break
+    finally:  # whatever ended the loop (a stop, an exception): the devices are released
+        for n in nodes:
+            if callable(getattr(n, "close", None)):
+                n.close()
     ctx.destroy(linger=200)
 
 
@@ -291,62 +298,64 @@ def run_ground(spec: ProcessSpec) -> None:
     last_frame = -1
     render_s: list[float] = []
     next_status = 0.0
-    while True:
-        now = clock.now()
-        for _topic, msg in mocap.drain():
-            latest = msg
-        if scripted is not None:
-            from vitlctl.messages import MocapPose
+    try:
+        while True:
+            now = clock.now()
+            for _topic, msg in mocap.drain():
+                latest = msg
+            if scripted is not None:
+                from vitlctl.messages import MocapPose
 
-            smp = scripted.sample([now % scripted.duration_s])
-            r_wb = ship.R @ so3.from_rpy(0.0, 0.0, scripted.yaw_rad)
-            latest = MocapPose(now, ship.R @ smp.pos[0] + ship.p + r_wb @ vehicle.marker_offset, r_wb)
-        if latest is not None or source is not None:
-            due = sched.due(now)
-            # Frames whose grid slot passed while the ground was busy are skipped, not rendered late:
-            # a late frame would only carry old data into growing delay.
-            skipped += max(0, len(due) - 1)
-            for j, k, _tg in due[-1:]:
-                T_SC = None
-                if latest is not None:
-                    x, r = marker_to_body_in_ship(latest.p, latest.R, vehicle.marker_offset, ship)
-                    T_SC = cam.pose_in_ship(Pose(r, x))
-                t_r = time.perf_counter()
-                if source is None:
-                    image = Image(latest.t, j, k, renderer.render(T_SC, rng).image, T_SC.p, T_SC.R)
-                else:  # the camera's newest frame, stamped with its capture on the run's clock; the pose, if any
-                    f = source.latest_frame()
-                    if f is None or f.index == last_frame:
-                        stale += 1
-                        continue
-                    last_frame = f.index
-                    image = source.image(f, f.t_host - (time.monotonic() - clock.now()), j, k, cam.width, cam.height,
-                                         T_SC)
-                render_s.append(time.perf_counter() - t_r)
-                rendered += 1
-                sent = clock.now()
-                hold = blackout[1] if blackout[0] <= sent < blackout[1] else None  # faults=link_blackout
-                link.push(sent, f"image.{k}", image, hold_until=hold)
-        for topic, msg in link.due(clock.now()):
-            pub.send(topic, msg)
-        if now >= next_status:
-            next_status = now + 1.0 / rt.status_rate_hz
-            rs = np.asarray(render_s[-50:]) if render_s else np.zeros(1)
-            _status(pub, clock, spec.name, {"rendered": rendered, "skipped": skipped, "slots": sched.next_frame,
-                                            "link_queue": link.depth,
-                                           "link_lost": link.lost,
-                                           "render_ms": float(rs.mean() * 1e3),
-                                            "queue_dropped": mocap.dropped,
-                                            **({} if source is None else {"camera_stale": stale,
-                                                                          **_camera_counts(source)})})
-            if _stop_requested(control):
-                break
-        nxt = [sched.grid_time(sched.next_frame), next_status]
-        if link.next_due() is not None:
-            nxt.append(link.next_due())
-        clock.sleep_until(min(min(nxt), clock.now() + 0.002))
-    if source is not None:
-        source.close()
+                smp = scripted.sample([now % scripted.duration_s])
+                r_wb = ship.R @ so3.from_rpy(0.0, 0.0, scripted.yaw_rad)
+                latest = MocapPose(now, ship.R @ smp.pos[0] + ship.p + r_wb @ vehicle.marker_offset, r_wb)
+            if latest is not None or source is not None:
+                due = sched.due(now)
+                # Frames whose grid slot passed while the ground was busy are skipped, not rendered late:
+                # a late frame would only carry old data into growing delay.
+                skipped += max(0, len(due) - 1)
+                for j, k, _tg in due[-1:]:
+                    T_SC = None
+                    if latest is not None:
+                        x, r = marker_to_body_in_ship(latest.p, latest.R, vehicle.marker_offset, ship)
+                        T_SC = cam.pose_in_ship(Pose(r, x))
+                    t_r = time.perf_counter()
+                    if source is None:
+                        image = Image(latest.t, j, k, renderer.render(T_SC, rng).image, T_SC.p, T_SC.R)
+                    else:  # the camera's newest frame, stamped with its capture on the run's clock; the pose, if any
+                        f = source.latest_frame()
+                        if f is None or f.index == last_frame:
+                            stale += 1
+                            continue
+                        last_frame = f.index
+                        t_run = f.t_host - (time.monotonic() - clock.now())
+                        image = source.image(f, t_run, j, k, cam.width, cam.height, T_SC)
+                    render_s.append(time.perf_counter() - t_r)
+                    rendered += 1
+                    sent = clock.now()
+                    hold = blackout[1] if blackout[0] <= sent < blackout[1] else None  # faults=link_blackout
+                    link.push(sent, f"image.{k}", image, hold_until=hold)
+            for topic, msg in link.due(clock.now()):
+                pub.send(topic, msg)
+            if now >= next_status:
+                next_status = now + 1.0 / rt.status_rate_hz
+                rs = np.asarray(render_s[-50:]) if render_s else np.zeros(1)
+                _status(pub, clock, spec.name, {"rendered": rendered, "skipped": skipped, "slots": sched.next_frame,
+                                                "link_queue": link.depth,
+                                               "link_lost": link.lost,
+                                               "render_ms": float(rs.mean() * 1e3),
+                                                "queue_dropped": mocap.dropped,
+                                                **({} if source is None else {"camera_stale": stale,
+                                                                              **_camera_counts(source)})})
+                if _stop_requested(control):
+                    break
+            nxt = [sched.grid_time(sched.next_frame), next_status]
+            if link.next_due() is not None:
+                nxt.append(link.next_due())
+            clock.sleep_until(min(min(nxt), clock.now() + 0.002))
+    finally:  # whatever ended the loop: the camera is released
+        if source is not None:
+            source.close()
     ctx.destroy(linger=200)
 
 
