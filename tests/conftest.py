@@ -28,3 +28,24 @@ def free_base_port():
 @pytest.fixture
 def cli():
     return run_cli
+
+
+class RecordingBus:
+    """A node's bus that keeps what it is given: ``sent`` is ``[(topic, msg), ...]``."""
+
+    def __init__(self):
+        self.sent = []
+
+    def publish(self, topic, msg, delay_s=0.0):
+        self.sent.append((topic, msg))
+
+
+def write_video(path, frame, n=50, fps=25.0, w=160, h=120):
+    """An MJPG file of ``n`` frames, frame ``i`` being ``frame(i, h, w)`` (BGR uint8)."""
+    import cv2
+
+    out = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), fps, (w, h))
+    for i in range(n):
+        out.write(frame(i, h, w))
+    out.release()
+    return path

@@ -129,28 +129,23 @@ def test_hw_check_command_prints_a_line_per_device_writes_json_and_exits_1_on_a_
     assert r.returncode == 2 and "hardware.imu.rate_hz" in r.stderr + r.stdout and "Traceback" not in r.stderr
 
 
-def _video(path, n=50, fps=25.0, w=160, h=120):
-    import cv2
-
-    out = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), fps, (w, h))
-    for i in range(n):
-        img = np.zeros((h, w, 3), np.uint8)
-        img[:, : (i + 1) * w // n] = 255
-        out.write(img)
-    out.release()
-    return path
+def _bar(i, h, w, n=50):
+    """Frame ``i`` of 50: white up to ``(i + 1) / 50`` of the width."""
+    img = np.zeros((h, w, 3), np.uint8)
+    img[:, : (i + 1) * w // n] = 255
+    return img
 
 
 def test_hw_check_hardware_lab_against_the_emulators(cli, tmp_path):
     """``vitlctl hw check hardware=lab``: a VN-100 on a pseudo-terminal, a PX4-like autopilot on loopback UDP,
     libmotioncapture's mock backend and a video file as the camera; every line passes with the devices'
     figures, and a body the capture system does not stream fails its line and the exit code."""
-    from conftest import free_base_port
+    from conftest import free_base_port, write_video
 
     from vitlctl_lab.autopilot_emulator import AutopilotEmulator
     from vitlctl_lab.vn100_emulator import Vn100Emulator
 
-    video = _video(tmp_path / "deck.avi")
+    video = write_video(tmp_path / "deck.avi", _bar)
     out = tmp_path / "hw.json"
     with Vn100Emulator(gyro_noise=1e-3, accel_noise=0.01) as imu, AutopilotEmulator() as ap:
         args = ["hw", "check", "hardware=lab", "--duration", "1.5", "--json", str(out),

@@ -7,20 +7,12 @@ import threading
 import time
 
 import numpy as np
-from conftest import free_base_port
+from conftest import RecordingBus, free_base_port
 
 from vitlctl.config import compose, validate
 from vitlctl.messages import Desired, Estimate
 
 HOVER = ["perception=oracle", "+mission=hover", "mission.hover_s=30", "mission.idle_s=2", "mission.climb_speed_mps=0.6"]
-
-
-class _Bus:
-    def __init__(self):
-        self.sent = []
-
-    def publish(self, topic, msg, delay_s=0.0):
-        self.sent.append((topic, msg))
 
 
 def test_a_killed_controller_stops_the_rotors_and_nothing_rearms_it():
@@ -32,7 +24,7 @@ def test_a_killed_controller_stops_the_rotors_and_nothing_rearms_it():
     ctl.on_message("estimate", Estimate(1.0, np.array([0.0, 0.0, 1.0]), z, np.eye(3), z, z, np.ones(15)), 1.0)
     ctl.on_message("desired", Desired(1.0, np.array([0.0, 0.0, 1.0]), z, z, z, z, np.array([1.0, 0.0, 0.0]), "hover"),
                    1.0)
-    bus = _Bus()
+    bus = RecordingBus()
     ctl.tick(1.0, bus)
     assert bus.sent[-1][1].armed and bus.sent[-1][1].rotor_speed_cmd.min() > 100.0  # hovering
     ctl.kill(1.005, "test")

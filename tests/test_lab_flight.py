@@ -10,7 +10,7 @@ import json
 
 import numpy as np
 import pytest
-from conftest import free_base_port
+from conftest import RecordingBus, free_base_port, write_video
 
 from vitlctl.config import ConfigError, compose, validate
 from vitlctl.core import so3
@@ -68,21 +68,16 @@ def test_truth_from_motion_capture_is_the_body_in_the_ship_frame_with_its_rates(
     vehicle, ship = Quadrotor(typed.vehicle), ship_pose(typed)
     node = MocapTruthNode(vehicle, ship, 0.005)
     v_s, w_b = np.array([0.3, -0.2, 0.5]), np.array([0.0, 0.0, 0.4])  # the body's velocity in S, its yaw rate
-    out = []
-
-    class Bus:
-        @staticmethod
-        def publish(topic, msg, delay_s=0.0):
-            out.append(msg)
-
+    bus = RecordingBus()
     for k in range(40):  # 100 Hz
         t = 0.01 * k
         r_sb = so3.exp(w_b * t)
         x_s = np.array([1.0, 2.0, 1.5]) + v_s * t
         r_wb = ship.R @ r_sb
         node.on_message("mocap", MocapPose(t, ship.R @ x_s + ship.p + r_wb @ vehicle.marker_offset, r_wb), t)
-        node.tick(t, Bus)
+        node.tick(t, bus)
     node.on_message("mocap", MocapPose(0.2, np.zeros(3), np.eye(3)), 0.4)  # out of order: skipped
+    out = [msg for _topic, msg in bus.sent]
     last = out[-1]
     assert len(out) == 40 and node.summary() == {"published": 40, "out_of_order": 1}
     assert np.allclose(last.x, np.array([1.0, 2.0, 1.5]) + v_s * 0.39, atol=1e-9)
@@ -91,24 +86,13 @@ def test_truth_from_motion_capture_is_the_body_in_the_ship_frame_with_its_rates(
     assert np.isnan(last.rotor_speed).all() and np.isnan(last.specific_force).all()  # not what a camera system sees
 
 
-def _video(path, n=50, fps=25.0, w=160, h=120):
-    """Frame ``i``: uniform BGR (0, 5 i, 200)."""
-    import cv2
-
-    out = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), fps, (w, h))
-    for i in range(n):
-        out.write(np.full((h, w, 3), (0, 5 * i, 200), np.uint8))
-    out.release()
-    return path
-
-
 def test_a_bench_flight_of_the_lab_vehicle_arms_only_after_the_preflight(cli, tmp_path):
     """The armed flight takes its frames from a video file (``hardware.use_camera``) instead of the renderer."""
     from vitlctl.pipeline import run_flight
     from vitlctl_lab.autopilot_emulator import AutopilotEmulator
     from vitlctl_lab.vn100_emulator import Vn100Emulator
 
-    video = _video(tmp_path / "deck.avi")
+    video = write_video(tmp_path / "deck.avi", lambda i, h, w: np.full((h, w, 3), (0, 5 * i, 200), np.uint8))
     images = []
 
     def tap(topic, msg, t_arrival):

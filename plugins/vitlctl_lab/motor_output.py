@@ -230,12 +230,11 @@ class MotorOutputNode(Node):
             except Exception:  # noqa: BLE001 - counted below as its outcome (or as still pending)
                 pass
         self._settle()
-        st = self.output.status()
+        st = self._read_driver()
         if st.armed and not st.killed:
             self.counts.left_armed = True
             log.warning("motors: the flight stopped with the vehicle armed (autopilot mode %s): the autopilot's "
                         "offboard-loss failsafe and the safety pilot have it", st.mode or "unknown")
-        self.counts.driver = dict(st.counters, killed=st.killed, kill_acked=st.kill_acked)
         self.output.close()
         self._started = False
         self._settle()  # what the close abandoned (a cancelled request) is counted as no_ack
@@ -287,8 +286,13 @@ class MotorOutputNode(Node):
         self._pending = still
         return done
 
+    def _read_driver(self) -> MotorOutputStatus:
+        """The driver's status now, its counters kept in ``counts.driver``."""
+        st = self.output.status()
+        self.counts.driver = dict(st.counters, killed=st.killed, kill_acked=st.kill_acked)
+        return st
+
     def summary(self) -> MotorOutputSummary:
         if self._started:  # once closed, the counters it had at the close
-            st = self.output.status()
-            self.counts.driver = dict(st.counters, killed=st.killed, kill_acked=st.kill_acked)
+            self._read_driver()
         return self.counts

@@ -51,14 +51,14 @@ class MocapTruthNode(Node):
         self.count = 0
         self.out_of_order = 0
         self.published = 0
-        self._last: tuple[float, np.ndarray] | None = None
+        self._last_t = -np.inf  # the stamp of the latest pose taken
         self._omega_ref: tuple[float, np.ndarray] | None = None  # the pose the body rate is taken against
         self._omega = np.zeros(3)
         self._pending: list[State] = []
         self._unobserved = np.full(4, np.nan), np.full(3, np.nan)
 
     def on_message(self, topic: str, msg: MocapPose, t: float) -> None:
-        if self._last is not None and msg.t <= self._last[0]:
+        if msg.t <= self._last_t:
             self.out_of_order += 1
             return
         x, r = marker_to_body_in_ship(np.asarray(msg.p, float), np.asarray(msg.R, float), self.offset, self.ship)
@@ -73,7 +73,7 @@ class MocapTruthNode(Node):
         elif msg.t - ref[0] >= OMEGA_MIN_DT_S:
             self._omega = so3.log(ref[1].T @ r) / (msg.t - ref[0])
             self._omega_ref = (msg.t, r)
-        self._last = (msg.t, r)
+        self._last_t = msg.t
         rotor, force = self._unobserved
         self._pending.append(State(msg.t, x, v, r, self._omega.copy(), rotor, force, bool(x[2] <= self.rest_height)))
 

@@ -118,8 +118,9 @@ class TnnmoEstimator:
             try:
                 import onnxruntime  # noqa: F401 - before a multi-second export, not after it
 
-                from vitlctl.perception.onnx_export import cached_export, session
+                from vitlctl.perception.onnx_export import OUTPUTS, cached_export, session
                 self._session = session(cached_export(self.model, path), threads)
+                self._outputs = list(OUTPUTS)
             except ImportError as exc:
                 raise BackendError(f"perception.backend=onnxruntime: {exc.name} is not installed (pip install -e "
                                    f"'.[deploy]')") from None
@@ -189,10 +190,8 @@ class TnnmoEstimator:
     def network(self, image: np.ndarray) -> dict[str, np.ndarray]:
         """Raw outputs for one checked frame: presence (7,), uv (6, 32, 2) px, visibility, sigma_px (6, 32)."""
         if self._session is not None:
-            from vitlctl.perception.onnx_export import OUTPUTS
-
             x = np.ascontiguousarray(image.transpose(2, 0, 1)[None], dtype=np.float32)
-            out = dict(zip(OUTPUTS, self._session.run(list(OUTPUTS), {"frames": x})))
+            out = dict(zip(self._outputs, self._session.run(self._outputs, {"frames": x})))
         else:
             x = torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1)[None].float()
             out = {k: v.numpy() for k, v in self.model(x).items() if isinstance(v, torch.Tensor)}
