@@ -24,6 +24,7 @@ from vitlctl.config import compose, validate
 from vitlctl.pipeline import run_flight
 from vitlctl.records import LogReadError, McapRecorder, read_log, read_log_arrays, read_topics
 from vitlctl.records.mcap_log import McapWriter, json_schema
+from vitlctl.records.ros1 import SCHEMA_PREFIX
 
 EVALUATED = ["truth", "estimate", "desired", "command"]
 
@@ -43,10 +44,12 @@ def chunks(flight):
 
 def chunk_table(path: Path) -> list[tuple[int, int, Counter]]:
     """Each chunk of a finished log, from the ``mcap`` library (its summary's index, its own chunk parser): (start
-    offset, record length, the (topic, log time) of its JSON messages)."""
+    offset, record length, the (topic, log time) of its messages on our topics: JSON, and ros1 with our schemas)."""
     with open(path, "rb") as fh:
         summary = make_reader(fh).get_summary()
-        json_topics = {c.id: c.topic.lstrip("/") for c in summary.channels.values() if c.message_encoding == "json"}
+        ours = {sid for sid, s in summary.schemas.items() if s.name.startswith(SCHEMA_PREFIX)}
+        json_topics = {c.id: c.topic.lstrip("/") for c in summary.channels.values()
+                       if c.message_encoding == "json" or (c.message_encoding == "ros1" and c.schema_id in ours)}
         out = []
         for ix in summary.chunk_indexes:
             fh.seek(ix.chunk_start_offset)
@@ -74,7 +77,8 @@ def test_a_flipped_byte_in_a_chunk_skips_that_chunk_and_every_other_message_is_r
     every, health = read_keys(log)
     assert health.chunks == len(chunks) > 50 and health.chunks_corrupt == 0 and health.line() is None
     assert every == sum((msgs for _s, _l, msgs in chunks), Counter())  # what the mcap library reads, one by one
-    start, length, lost = chunks[len(chunks) // 2]
+    # the fullest of the middle chunks (a periodic fsync finishes a chunk early: on a loaded machine, a small one)
+    start, length, lost = max(chunks[len(chunks) // 3 : 2 * len(chunks) // 3], key=lambda c: sum(c[2].values()))
     (clen,) = struct.unpack_from("<I", log.read_bytes(), start + 9 + 28)
     data_at = start + 9 + 32 + clen + 8  # the chunk's compressed bytes
     bad = tmp_path / "flight.mcap"
@@ -282,10 +286,10 @@ def test_the_writer_pushes_the_log_to_disk_every_period_and_at_close(tmp_path, m
 def test_the_writer_process_syncs_while_the_flight_sends_nothing(tmp_path):
     t0 = time.monotonic()
     rec = McapRecorder(tmp_path / "r.mcap", viz_rate_hz=0, fsync_s=0.05)
-    for k in range(300):  # the first (with its channel) and one batch of 256 go to the writer process; 43 wait
+    for k in range(300):  # one batch of 256 (the channel announced before it) goes to the writer process; 44 wait
         rec("imu", messages.ImuSample(k * 0.005, np.zeros(3), np.zeros(3)), k * 0.005)
     time.sleep(0.4)  # the flight is quiet; the writer wakes up to sync anyway
-    assert read_log(tmp_path / "r.mcap", recover=True).health.messages == 257  # on the disk, the file still open
+    assert read_log(tmp_path / "r.mcap", recover=True).health.messages == 256  # on the disk, the file still open
     rec.close()
     elapsed = time.monotonic() - t0
     assert 4 <= rec.fsyncs <= elapsed / 0.05 + 1  # every 0.05 s (less on a loaded machine), and once at close

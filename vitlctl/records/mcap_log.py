@@ -2,9 +2,12 @@
 
 Writing goes through Foxglove's SDK (``foxglove-sdk``: a Rust MCAP writer, and
 Foxglove's own schemas where a standard one exists), in a writer process.
-Each of our messages is one JSON message with a JSON schema on its topic;
-``log_time`` is its arrival on the bus, and its capture stamp is the ``t``
-field inside, so delays are in the log.  Chunks are small (64 KiB) so a run
+Each of our messages is one MCAP message on its topic: in ROS 1's binary
+serialisation with a ``ros1msg`` schema where its type has a binary form
+(``vitlctl.records.ros1``: the 200 Hz topics, a third of JSON's bytes and
+cost), else JSON with a JSON schema; Foxglove decodes both.  ``log_time`` is
+its arrival on the bus, and its capture stamp is the ``t`` field inside, so
+delays are in the log.  Chunks are small (64 KiB) so a run
 killed mid-flight loses at most its last chunk; every ``run.log_fsync_s`` the
 writer also finishes its open chunk and fsyncs the file, so a power cut loses
 at most that much.  Reading (``vitlctl.records.reader``) checks each chunk's
@@ -44,6 +47,7 @@ from foxglove.messages import (
 )
 
 from vitlctl.core import so3
+import vitlctl.records.ros1 as ros1
 from vitlctl.records.reader import LogHealth, read_log
 
 CHUNK_BYTES = 64 * 1024
@@ -133,17 +137,30 @@ class McapWriter:
         self._writer = foxglove.open_mcap(str(self.path), allow_overwrite=True, context=self._ctx, writer_options=opts)
         self._channels: dict[str, foxglove.Channel] = {}
         self._log: dict[str, Any] = {}
+        self._topic: dict[str, str] = {}  # channel key -> topic
+        self._decode: dict[str, Any] = {}  # channel key -> ros1 decoder (the viz views decode what they show)
         self.counts: dict[str, int] = {}
         self._pose_ch: dict[str, PoseInFrameChannel] = {}
         self._tf_ch = FrameTransformsChannel("/tf", context=self._ctx) if self._viz_period else None
         self._img_ch = None
 
-    def add_channel(self, topic: str, type_name: str, schema: bytes) -> None:
-        sch = foxglove.Schema(name=f"vitlctl.{type_name}", encoding="jsonschema", data=schema)
-        ch = foxglove.Channel(f"/{topic}", schema=sch, message_encoding="json", context=self._ctx)
-        self._channels[topic] = ch
-        self._log[topic] = ch.base.log  # the SDK's native log(bytes, log_time): no Python wrapper per message
-        self.counts[topic] = 0
+    def add_channel(self, topic: str, type_name: str, schema: bytes, encoding: str = "json") -> str:
+        """A channel for ``topic``: ``encoding`` ``json`` (``schema``: a JSON schema) or ``ros1`` (``schema``: the
+        ``ros1msg`` text of ``vitlctl.records.ros1``).  Returns the key its messages are written under: the topic,
+        or for a topic's second channel (its JSON twin, for a message that did not fit the binary schema)
+        ``topic|encoding``."""
+        key = topic if topic not in self._channels else f"{topic}|{encoding}"
+        if encoding == "ros1":
+            sch = foxglove.Schema(name=f"{ros1.SCHEMA_PREFIX}{type_name}", encoding="ros1msg", data=schema)
+            self._decode[key] = ros1.make_decoder(ros1.parse_schema(schema.decode()))
+        else:
+            sch = foxglove.Schema(name=f"vitlctl.{type_name}", encoding="jsonschema", data=schema)
+        ch = foxglove.Channel(f"/{topic}", schema=sch, message_encoding=encoding, context=self._ctx)
+        self._channels[key] = ch
+        self._log[key] = ch.base.log  # the SDK's native log(bytes, log_time): no Python wrapper per message
+        self._topic[key] = topic
+        self.counts.setdefault(topic, 0)
+        return key
 
     @property
     def failed(self) -> str | None:
@@ -166,20 +183,23 @@ class McapWriter:
         resource.setrlimit(resource.RLIMIT_FSIZE, (size, hard))
         return size
 
-    def write(self, topic: str, log_ns: int, data: bytes, obj: dict | None = None) -> None:
-        """One JSON message (``obj``: the same, decoded, where the caller has it)."""
+    def write(self, key: str, log_ns: int, data: bytes, obj: dict | None = None) -> None:
+        """One encoded message on the channel ``key`` (``add_channel``'s; ``obj``: the message decoded, where the
+        caller has it)."""
         if self._failure.detail is not None:
             self.unrecorded += 1
             return
-        self._log[topic](data, log_ns)
+        self._log[key](data, log_ns)
+        topic = self._topic[key]
         self.counts[topic] += 1
         if self._viz_period is not None and topic in _VIZ_FRAMES:
-            self._viz(topic, log_ns, data, obj)
+            self._viz(key, topic, log_ns, data, obj)
 
-    def _viz(self, topic: str, log_ns: int, data: bytes, obj: dict | None) -> None:
+    def _viz(self, key: str, topic: str, log_ns: int, data: bytes, obj: dict | None) -> None:
         if log_ns < self._viz_next.get(topic, -1):
             return
-        msg = obj if obj is not None else orjson.loads(data)
+        decode = self._decode.get(key, orjson.loads)
+        msg = obj if obj is not None else decode(data)
         t = float(msg["t"])
         self._viz_next[topic] = log_ns + int((self._viz_period - 1e-6) * _NS)
         q = so3.to_quat(np.ascontiguousarray(msg["R"], dtype=float))  # w, x, y, z
@@ -265,40 +285,94 @@ def fsync(path: Path) -> None:
         os.close(fd)
 
 
+# What a generated ros1 encoder raises for a message that does not fit its topic's schema (a None where a float
+# was, a string array): that message goes as JSON on the topic's JSON twin instead.
+ENCODE_ERRORS = (TypeError, ValueError, AttributeError, OverflowError, struct.error, UnicodeEncodeError)
+
+
+def image_schema() -> dict:
+    """The JSON schema of an ``Image``'s metadata (its pixels go as JPEG on ``/camera/compressed``)."""
+    from vitlctl.messages import Image
+
+    schema = json_schema(Image)
+    schema["properties"].pop("pixels")
+    schema["required"].remove("pixels")
+    return schema
+
+
+def channel_spec(msg: Any) -> tuple[str, str, bytes, Any]:
+    """How a topic whose first message is ``msg`` is logged: ``(type name, message encoding, schema, encoder)``.
+    ``ros1`` with its generated encoder where the type has a binary form (``vitlctl.records.ros1``), else ``json``
+    (encoder ``None``).  Images' metadata is JSON."""
+    cls = type(msg)
+    name = cls.__name__
+    if name == "Image":
+        return name, "json", orjson.dumps(image_schema()), None
+    fields = ros1.fields_of(cls, msg)
+    if fields is not None:
+        encode = ros1.make_encoder(fields)
+        try:
+            encode(msg)
+        except ENCODE_ERRORS:
+            pass
+        else:
+            return name, "ros1", ros1.schema_text(fields).encode(), encode
+    return name, "json", orjson.dumps(json_schema(cls)), None
+
+
+def image_meta(msg: Any) -> bytes:
+    return orjson.dumps({f.name: getattr(msg, f.name) for f in dataclasses.fields(msg) if f.name != "pixels"},
+                        option=_JSON_OPTS)
+
+
+def jpeg(msg: Any) -> bytes | None:
+    """An ``Image``'s pixels as JPEG (quality 85), ``None`` if OpenCV cannot encode them."""
+    import cv2
+
+    ok, jpg = cv2.imencode(".jpg", cv2.cvtColor(msg.pixels, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 85])
+    return jpg.tobytes() if ok else None
+
+
 class McapWriterTap:
     """In-process bus tap over ``McapWriter`` (the real-time recorder process uses it).
 
-    Images are logged as JPEG ``CompressedImage`` every ``image_every``-th
-    frame, with their metadata (capture time, frame, instance, render pose) as
-    JSON on their own topic.
+    Topics are logged as ``channel_spec`` says (``ros1`` where the type has a
+    binary form, else JSON).  Images are logged as JPEG ``CompressedImage``
+    every ``image_every``-th frame, with their metadata (capture time, frame,
+    instance, render pose) as JSON on their own topic.
     """
 
     def __init__(self, path: str | Path, viz_rate_hz: float = 50.0, image_every: int = 5, fsync_s: float = 0.0):
         self.writer = McapWriter(path, viz_rate_hz, fsync_s)
         self.image_every = max(1, int(image_every))
-        self._known: set[str] = set()
+        self._enc: dict[str, Any] = {}  # topic -> its ros1 encoder, or None (JSON)
+        self._twin: dict[str, str] = {}  # topic -> the key of its JSON twin, once one message needed it
         self._images = 0
 
     def __call__(self, topic: str, msg: Any, t_arrival: float) -> None:
-        cls = type(msg)
-        name = cls.__name__
-        if topic not in self._known:
-            self._known.add(topic)
-            schema = json_schema(cls)
-            if name == "Image":
-                schema["properties"].pop("pixels", None)
-                schema["required"].remove("pixels")
-            self.writer.add_channel(topic, name, orjson.dumps(schema))
+        if topic not in self._enc:
+            name, encoding, schema, self._enc[topic] = channel_spec(msg)
+            self.writer.add_channel(topic, name, schema, encoding)
         log_ns = max(0, int(t_arrival * _NS))  # MCAP times are unsigned: anything before t = 0 is logged at 0
-        if name == "Image":
-            meta = {f.name: getattr(msg, f.name) for f in dataclasses.fields(msg) if f.name != "pixels"}
-            self.writer.write(topic, log_ns, orjson.dumps(meta, option=_JSON_OPTS))
+        encode = self._enc[topic]
+        if encode is not None:
+            try:
+                data = encode(msg)
+            except ENCODE_ERRORS:
+                key = self._twin.get(topic)
+                if key is None:
+                    key = self._twin[topic] = self.writer.add_channel(topic, type(msg).__name__,
+                                                                      orjson.dumps(json_schema(type(msg))))
+                self.writer.write(key, log_ns, orjson.dumps(msg, option=_JSON_OPTS))
+                return
+            self.writer.write(topic, log_ns, data)
+            return
+        if type(msg).__name__ == "Image":
+            self.writer.write(topic, log_ns, image_meta(msg))
             if self._images % self.image_every == 0:
-                import cv2
-
-                ok, jpg = cv2.imencode(".jpg", cv2.cvtColor(msg.pixels, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 85])
-                if ok:
-                    self.writer.write_image(log_ns, float(msg.t), jpg.tobytes())
+                jpg = jpeg(msg)
+                if jpg is not None:
+                    self.writer.write_image(log_ns, float(msg.t), jpg)
             self._images += 1
             return
         self.writer.write(topic, log_ns, orjson.dumps(msg, option=_JSON_OPTS))
@@ -310,10 +384,11 @@ class McapWriterTap:
 
 # A batch is a byte string of frames: header (channel id, log ns, payload
 # length) + payload.  Channel id 0xFFFF announces a channel; its payload is
-# JSON [channel id, topic, type name, schema].  Channel id 0xFFFD carries many
-# messages at once: n (uint32), n channel ids (uint16), n log times (int64 ns),
-# then one JSON array of the n messages (the flight's loop encodes them in one
-# orjson call; the writer splits the array into one JSON message each).
+# JSON [channel id, topic, type name, schema, message encoding].  Channel id
+# 0xFFFD carries many messages at once: n (uint32), n channel ids (uint16), n
+# log times (int64 ns), n payload lengths (uint32), then the n payloads, each
+# already encoded as its channel logs it (ros1 or JSON): the writer hands them
+# to the MCAP writer as they are.
 _HEADER = struct.Struct("<HqI")
 _ANNOUNCE = 0xFFFF
 _JPEG = 0xFFFE  # payload: float64 capture time + JPEG bytes (a rendered frame for /camera/compressed)
@@ -322,7 +397,11 @@ _LIMIT = 0xFFFC  # the disk_full fault: limit the file's size to what it is now 
 _T = struct.Struct("<d")
 _N = struct.Struct("<I")
 _FLUSH_FRAMES = 256  # header + payload frames per batch: small batches stay in cache
-_MANY_AT = 256  # 200 Hz messages encoded together (one orjson call: a third of the cost of one call each)
+_MANY_AT = 256  # 200 Hz messages encoded together, one frame to the writer
+
+
+def _json(msg: Any) -> bytes:
+    return orjson.dumps(msg, option=_JSON_OPTS)
 
 
 def _writer_main(path: str, viz_rate_hz: float, conn, flight_end, fsync_s: float = 0.0) -> None:
@@ -336,7 +415,7 @@ def _writer_main(path: str, viz_rate_hz: float, conn, flight_end, fsync_s: float
         conn.send(("error", f"{path}: cannot open for writing ({exc})"))
         return
     conn.send(("ok", ""))
-    topics: dict[int, str] = {}
+    keys: dict[int, str] = {}  # channel id -> the writer's channel key
     unpack = _HEADER.unpack_from
     hsize = _HEADER.size
     told = False
@@ -363,20 +442,24 @@ def _writer_main(path: str, viz_rate_hz: float, conn, flight_end, fsync_s: float
                 off += n
                 if cid == _MANY:
                     (n,) = _N.unpack_from(payload)
-                    cids = np.frombuffer(payload, dtype="<u2", count=n, offset=_N.size)
-                    stamps = np.frombuffer(payload, dtype="<i8", count=n, offset=_N.size + 2 * n)
-                    for c, ns, obj in zip(cids.tolist(), stamps.tolist(), orjson.loads(payload[_N.size + 10 * n :])):
-                        writer.write(topics[c], ns, orjson.dumps(obj), obj)
+                    o = _N.size
+                    cids = np.frombuffer(payload, dtype="<u2", count=n, offset=o).tolist()
+                    stamps = np.frombuffer(payload, dtype="<i8", count=n, offset=o + 2 * n).tolist()
+                    start = o + 14 * n  # the first payload
+                    ends = (np.cumsum(np.frombuffer(payload, dtype="<u4", count=n, offset=o + 10 * n), dtype=np.int64)
+                            + start).tolist()
+                    for c, ns, e in zip(cids, stamps, ends):
+                        writer.write(keys[c], ns, payload[start:e])
+                        start = e
                 elif cid == _ANNOUNCE:
-                    num, topic, type_name, schema = orjson.loads(payload)
-                    topics[num] = topic
-                    writer.add_channel(topic, type_name, schema.encode())
+                    num, topic, type_name, schema, encoding = orjson.loads(payload)
+                    keys[num] = writer.add_channel(topic, type_name, schema.encode(), encoding)
                 elif cid == _JPEG:
                     writer.write_image(log_ns, _T.unpack_from(payload)[0], payload[_T.size :])
                 elif cid == _LIMIT:
                     writer.limit_size()
                 else:
-                    writer.write(topics[cid], log_ns, payload)
+                    writer.write(keys[cid], log_ns, payload)
     finally:
         writer.close()
         try:
@@ -391,8 +474,9 @@ def _writer_main(path: str, viz_rate_hz: float, conn, flight_end, fsync_s: float
 class McapRecorder:
     """Bus tap that records every delivered message into ``path``.
 
-    The flight's thread only encodes each message (orjson, ~2 us) and batches
-    it; a writer process owns the file (``McapWriter``), so record building
+    The flight's thread only encodes each message (``channel_spec``: ros1's
+    binary form, ~1 us, where the type has one, else orjson) and batches it; a
+    writer process owns the file (``McapWriter``), so record building
     and zstd compression run beside the 200 Hz loop instead of inside it.  If
     the flight process dies, the writer sees its pipe close and finishes the
     file with every batch it received; if the writer dies, the flight stops
@@ -422,7 +506,10 @@ class McapRecorder:
         self._frames: list[bytes] = []
         self._many: list[tuple[int, float, Any]] = []  # 200 Hz messages waiting to be encoded together
         self._ids: dict[str, int] = {}
-        self._plain: dict[str, int] = {}  # topics whose messages go out as JSON as they are
+        self._topics: list[str] = []  # channel id -> topic
+        self._plain: dict[str, int] = {}  # topics whose messages are batched (all but images)
+        self._enc: dict[int, Any] = {}  # channel id -> its encoder (ros1, or JSON)
+        self._twin: dict[int, int] = {}  # channel id -> its topic's JSON twin, once a message needed one
         self.counts: dict[str, int] = {}
         self.failure: tuple[str, int] | None = None
         self.unrecorded = 0  # messages the writer could not write (a full disk), known once closed
@@ -448,7 +535,7 @@ class McapRecorder:
         self._send()
 
     def __call__(self, topic: str, msg: Any, t_arrival: float) -> None:
-        # The 200 Hz path: one dict lookup and one append; _MANY_AT messages are encoded in one orjson call.
+        # The 200 Hz path: one dict lookup and one append; _MANY_AT messages are encoded and sent together.
         cid = self._plain.get(topic)
         if cid is not None:
             many = self._many
@@ -460,50 +547,67 @@ class McapRecorder:
         self._slow(topic, msg, t_arrival)
 
     def _pack_many(self) -> None:
-        """The waiting 200 Hz messages as one frame (ids, stamps, one JSON array)."""
+        """The waiting messages as one frame (ids, stamps, lengths, payloads), each encoded as its channel logs it."""
         many = self._many
         if not many:
             return
         n = len(many)
-        ids = np.fromiter((m[0] for m in many), dtype="<u2", count=n)
+        enc = self._enc
+        try:
+            datas = [enc[c](m) for c, _t, m in many]
+            ids = np.fromiter((m[0] for m in many), dtype="<u2", count=n)
+        except ENCODE_ERRORS:  # a message that does not fit its binary schema: it goes to the topic's JSON twin
+            pairs = [self._encode_one(c, m) for c, _t, m in many]
+            ids = np.fromiter((p[0] for p in pairs), dtype="<u2", count=n)
+            datas = [p[1] for p in pairs]
         stamps = (np.fromiter((m[1] for m in many), dtype=np.float64, count=n) * _NS).astype("<i8")
         np.maximum(stamps, 0, out=stamps)
-        payload = b"".join((_N.pack(n), ids.tobytes(), stamps.tobytes(),
-                            orjson.dumps([m[2] for m in many], option=_JSON_OPTS)))
+        lens = np.fromiter(map(len, datas), dtype="<u4", count=n)
+        payload = b"".join((_N.pack(n), ids.tobytes(), stamps.tobytes(), lens.tobytes(), *datas))
         self._frames += (_HEADER.pack(_MANY, 0, len(payload)), payload)
         self._many = []
+
+    def _encode_one(self, cid: int, msg: Any) -> tuple[int, bytes]:
+        """``(channel id, payload)`` of one message: its topic's encoding, or JSON on the topic's JSON twin (announced
+        the first time) when it does not fit that."""
+        try:
+            return cid, self._enc[cid](msg)
+        except ENCODE_ERRORS:
+            twin = self._twin.get(cid)
+            if twin is None:
+                twin = self._twin[cid] = self._announce(self._topics[cid], type(msg).__name__,
+                                                        orjson.dumps(json_schema(type(msg))), "json")
+                self._enc[twin] = _json
+            return twin, _json(msg)
+
+    def _announce(self, topic: str, type_name: str, schema: bytes, encoding: str) -> int:
+        cid = len(self._topics)
+        self._topics.append(topic)
+        info = orjson.dumps([cid, topic, type_name, schema.decode(), encoding])
+        self._frames += (_HEADER.pack(_ANNOUNCE, 0, len(info)), info)
+        return cid
 
     def _slow(self, topic: str, msg: Any, t_arrival: float) -> None:
         """First message of a topic (announce its channel), and images."""
         self._pack_many()  # what came before goes first
-        is_image = type(msg).__name__ == "Image"
         cid = self._ids.get(topic)
         if cid is None:
-            cid = self._ids[topic] = len(self._ids)
-            cls = type(msg)
-            schema = json_schema(cls)
-            if is_image:
-                schema["properties"].pop("pixels")
-                schema["required"].remove("pixels")
-            info = orjson.dumps([cid, topic, cls.__name__, orjson.dumps(schema).decode()])
-            self._frames += (_HEADER.pack(_ANNOUNCE, 0, len(info)), info)
-            if not is_image:
+            name, encoding, schema, encode = channel_spec(msg)
+            cid = self._ids[topic] = self._announce(topic, name, schema, encoding)
+            if name != "Image":
                 self._plain[topic] = cid
+                self._enc[cid] = encode or _json
+                self._many.append((cid, t_arrival, msg))
+                return
         log_ns = max(0, int(t_arrival * _NS))
         frames = self._frames
-        if is_image:
-            data = orjson.dumps({f.name: getattr(msg, f.name) for f in dataclasses.fields(msg) if f.name != "pixels"},
-                                option=_JSON_OPTS)
-            if self._images % self.image_every == 0:
-                import cv2
-
-                ok, jpg = cv2.imencode(".jpg", cv2.cvtColor(msg.pixels, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 85])
-                if ok:
-                    payload = _T.pack(float(msg.t)) + jpg.tobytes()
-                    frames += (_HEADER.pack(_JPEG, log_ns, len(payload)), payload)
-            self._images += 1
-        else:
-            data = orjson.dumps(msg, option=_JSON_OPTS)
+        if self._images % self.image_every == 0:
+            jpg = jpeg(msg)
+            if jpg is not None:
+                payload = _T.pack(float(msg.t)) + jpg
+                frames += (_HEADER.pack(_JPEG, log_ns, len(payload)), payload)
+        self._images += 1
+        data = image_meta(msg)
         frames.append(_HEADER.pack(cid, log_ns, len(data)))
         frames.append(data)
         if len(frames) >= _FLUSH_FRAMES:

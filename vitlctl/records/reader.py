@@ -30,7 +30,9 @@ import orjson
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.opcode import Opcode
-from mcap.records import Channel, Statistics
+from mcap.records import Channel, Schema, Statistics
+
+from vitlctl.records.ros1 import SCHEMA_PREFIX, SchemaError, make_decoder, parse_schema
 
 MAGIC = b"\x89MCAP0\r\n"
 MAX_CHUNK_BYTES = 1 << 30  # an uncompressed size beyond this is a damaged header, not a chunk to allocate
@@ -126,6 +128,46 @@ def _read_channel(body: bytes) -> Channel:
     return Channel.read(ReadDataStream(BytesIO(body)))
 
 
+def _read_schema(body: bytes) -> Schema:
+    return Schema.read(ReadDataStream(BytesIO(body)))
+
+
+def _undecodable(why: str):
+    def decode(_data):
+        raise ValueError(why)
+
+    return decode
+
+
+class _Decoders:
+    """Each channel's decoder, from its message encoding and schema: JSON, or the ros1 form of our schemas
+    (``vitlctl.records.ros1``, decoded from the schema text the log carries); ``None`` for a channel that is not
+    one of our topics (Foxglove's own views: poses, transforms, images)."""
+
+    def __init__(self):
+        self.schemas: dict[int, tuple[str, str, bytes]] = {}  # schema id -> name, encoding, data
+        self._ros1: dict[int, object] = {}
+
+    def for_channel(self, encoding: str, schema_id: int):
+        if encoding == "json":
+            return orjson.loads
+        if encoding != "ros1":
+            return None
+        dec = self._ros1.get(schema_id)
+        if dec is None:
+            name, sch_encoding, data = self.schemas.get(schema_id, ("", "", b""))
+            if not name.startswith(SCHEMA_PREFIX):
+                return None  # not ours, or its schema record was in a corrupt chunk
+            try:
+                if sch_encoding != "ros1msg":
+                    raise SchemaError(f"schema encoding {sch_encoding!r}")
+                dec = make_decoder(parse_schema(bytes(data).decode()))
+            except (SchemaError, UnicodeDecodeError) as exc:
+                dec = _undecodable(f"schema {name}: {exc}")
+            self._ros1[schema_id] = dec
+        return dec
+
+
 def _decompress(codec: str, data: bytes, size: int) -> bytes:
     if codec == "":
         return data
@@ -156,7 +198,8 @@ class _Walk:
 
     def __init__(self, path: Path, mm, size: int, wanted: set[str] | None):
         self.path, self.mm, self.size, self.wanted = path, mm, size, wanted
-        self.channels: dict[int, tuple[str, str]] = {}
+        self.channels: dict[int, tuple[str, object]] = {}  # channel id -> topic, its decoder (None: not ours)
+        self.decoders = _Decoders()
         self.seen: dict[int, int] = {}  # messages per channel in the chunks that were read
         self.rows: dict[str, list[dict]] = {}
         self.log_ns: dict[str, list[int]] = {}
@@ -191,9 +234,12 @@ class _Walk:
             while off < f:
                 op, ln = _REC.unpack_from(mm, off)
                 body = mm[off + _REC.size:off + _REC.size + ln]
-                if op == Opcode.CHANNEL:
+                if op == Opcode.SCHEMA:
+                    sch = _read_schema(body)
+                    self.decoders.schemas[sch.id] = (sch.name, sch.encoding, sch.data)
+                elif op == Opcode.CHANNEL:
                     ch = _read_channel(body)
-                    summary.channels[ch.id] = (ch.topic, ch.message_encoding)
+                    summary.channels[ch.id] = (ch.topic, self.decoders.for_channel(ch.message_encoding, ch.schema_id))
                 elif op == Opcode.CHUNK_INDEX:
                     summary.chunk_starts.append(_U64.unpack_from(body, 16)[0])
                 elif op == Opcode.STATISTICS:
@@ -230,7 +276,7 @@ class _Walk:
                 continue
             if op == Opcode.CHUNK:
                 self._chunk(off, rec_end)
-            elif op == Opcode.CHANNEL or op == Opcode.MESSAGE:  # outside chunks: an unchunked file
+            elif op in (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.MESSAGE):  # outside chunks: an unchunked file
                 try:
                     self._apply(self._records(mm[off:rec_end]))
                 except _Bad as exc:
@@ -326,8 +372,9 @@ class _Walk:
 
     @staticmethod
     def _records(raw: bytes) -> list[tuple]:
-        """A chunk's (or a run of top-level) records: ``("c", id, topic, encoding)`` and ``("m", channel id, log
-        ns, payload)``; ``_Bad`` if any does not parse (the chunk's CRC passed, so that is a writer's bug)."""
+        """A chunk's (or a run of top-level) records: ``("s", schema)``, ``("c", id, topic, encoding, schema id)``
+        and ``("m", channel id, log ns, payload)``; ``_Bad`` if any does not parse (the chunk's CRC passed, so that
+        is a writer's bug)."""
         out = []
         view = memoryview(raw)
         off, end = 0, len(raw)
@@ -344,18 +391,23 @@ class _Walk:
                     out.append(("m", cid, log_ns, view[body + _MSG_HEAD.size:nxt]))
                 elif op == Opcode.CHANNEL:
                     ch = _read_channel(bytes(view[body:nxt]))
-                    out.append(("c", ch.id, ch.topic, ch.message_encoding))
+                    out.append(("c", ch.id, ch.topic, ch.message_encoding, ch.schema_id))
+                elif op == Opcode.SCHEMA:
+                    out.append(("s", _read_schema(bytes(view[body:nxt]))))
                 off = nxt
         except (struct.error, McapError, ValueError) as exc:
             raise _Bad(f"its records do not parse ({exc})") from None
         return out
 
     def _apply(self, records: list[tuple]) -> None:
-        channels, wanted, seen = self.channels, self.wanted, self.seen
-        loads, JSONDecodeError = orjson.loads, orjson.JSONDecodeError
+        channels, wanted, seen, decoders = self.channels, self.wanted, self.seen, self.decoders
         for rec in records:
             if rec[0] == "c":
-                channels[rec[1]] = (rec[2], rec[3])
+                channels[rec[1]] = (rec[2], decoders.for_channel(rec[3], rec[4]))
+                continue
+            if rec[0] == "s":
+                sch = rec[1]
+                decoders.schemas[sch.id] = (sch.name, sch.encoding, sch.data)
                 continue
             _m, cid, log_ns, data = rec
             ch = channels.get(cid)
@@ -363,12 +415,12 @@ class _Walk:
                 self.messages_no_channel += 1
                 continue
             seen[cid] = seen.get(cid, 0) + 1
-            topic, encoding = ch
-            if encoding != "json" or (wanted is not None and topic not in wanted):
+            topic, decode = ch
+            if decode is None or (wanted is not None and topic not in wanted):
                 continue
             try:
-                obj = loads(data)
-            except JSONDecodeError:
+                obj = decode(data)
+            except ValueError:  # JSON that does not decode (orjson's error is one), ros1 that does not fit its schema
                 self.messages_skipped += 1
                 continue
             name = topic.lstrip("/")
@@ -402,8 +454,8 @@ class _Walk:
         if counts is not None:
             lost = 0
             for cid, n in counts.items():
-                topic, encoding = self.channels.get(cid, ("", ""))
-                if encoding == "json" and (self.wanted is None or topic in self.wanted):
+                topic, decode = self.channels.get(cid, ("", None))
+                if decode is not None and (self.wanted is None or topic in self.wanted):
                     lost += max(0, n - self.seen.get(cid, 0))
         return LogHealth(
             path=str(self.path), size_bytes=self.size, finished=self.finished, chunks=self.chunks,

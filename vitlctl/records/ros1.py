@@ -1,0 +1,159 @@
+"""Our messages in ROS 1's binary serialisation (MCAP ``ros1`` encoding, ``ros1msg`` schema), written and read back.
+
+The flight's 200 Hz topics (truth, IMU, estimate, desired, command, motion
+capture) are most of a log.  As JSON a message was 157 (IMU) to 851 bytes (the
+estimate) and two orjson calls (the flight's, the writer's); in ROS 1's
+serialisation it is packed little-endian fields, 64 to 320 bytes, encoded by
+one generated function (~1 us) and handed to the MCAP writer as it is.  NaN
+and infinities survive (JSON writes both as null).  Foxglove decodes ``ros1``
+channels from the schema text alone, with no ROS installed.
+
+The schema is derived from a message dataclass's fields: ``float`` ->
+``float64``, ``int`` -> ``int64``, ``bool`` -> ``bool``, ``str`` -> ``string``,
+an array -> ``float64[]`` (a uint32 count, then the values), with its shape as
+the first message had it in a ``# shape`` comment, so the reader gives back
+``R`` as 3x3.  A type with any other field (``Status``'s dict, ``Image``'s
+pixels) has no schema here and stays JSON.  ``parse_schema`` reads the text
+back: a log is decoded from what it carries, not from this version's classes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import keyword
+import math
+import re
+import struct
+
+import numpy as np
+
+SCHEMA_PREFIX = "vitlctl/"  # schema names of our ros1 topics: the reader decodes these, and only these
+_KINDS = {"float": "float64", "int": "int64", "bool": "bool", "str": "string", "np.ndarray": "float64[]",
+          "ndarray": "float64[]"}
+_FIELD = re.compile(r"^(float64\[\]|float64|int64|bool|string) ([A-Za-z_][A-Za-z0-9_]*)(?:\s*# shape ([0-9 ]*))?$")
+_D, _Q, _B, _I = (struct.Struct(f) for f in ("<d", "<q", "<?", "<I"))
+
+
+class SchemaError(ValueError):
+    """A ``ros1msg`` schema text this module did not write (or that was damaged)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Field:
+    name: str
+    kind: str  # float64, int64, bool, string, float64[]
+    shape: tuple[int, ...] = ()  # an array's shape, where it has more than one axis (else (): flat, any length)
+
+
+def fields_of(cls: type, sample) -> tuple[Field, ...] | None:
+    """The schema fields of a message dataclass, shapes taken from ``sample`` (one of its messages); ``None`` when
+    a field has no binary form here (the type stays JSON)."""
+    if not dataclasses.is_dataclass(cls):
+        return None
+    out = []
+    for f in dataclasses.fields(cls):
+        tp = f.type if isinstance(f.type, str) else getattr(f.type, "__name__", str(f.type))
+        kind = _KINDS.get(tp)
+        if kind is None or keyword.iskeyword(f.name):
+            return None
+        shape: tuple[int, ...] = ()
+        if kind == "float64[]":
+            try:
+                a = np.asarray(getattr(sample, f.name), dtype=np.float64)
+            except (TypeError, ValueError):
+                return None
+            shape = tuple(int(s) for s in a.shape) if a.ndim > 1 else ()
+        out.append(Field(f.name, kind, shape))
+    return tuple(out)
+
+
+def schema_text(fields: tuple[Field, ...]) -> str:
+    """The ``ros1msg`` definition of ``fields`` (one line each; arrays of more than one axis carry their shape)."""
+    lines = []
+    for f in fields:
+        shape = f" # shape {' '.join(str(s) for s in f.shape)}" if f.shape else ""
+        lines.append(f"{f.kind} {f.name}{shape}")
+    return "\n".join(lines) + "\n"
+
+
+def parse_schema(text: str) -> tuple[Field, ...]:
+    """The fields of a ``schema_text`` (``SchemaError`` for a line it does not write)."""
+    out = []
+    for line in text.splitlines():
+        line = line.strip()
+        if not line:
+            continue
+        m = _FIELD.match(line)
+        if m is None:
+            raise SchemaError(f"not a vitlctl ros1 field: {line[:60]!r}")
+        kind, name, shape = m.groups()
+        dims = tuple(int(s) for s in shape.split()) if shape else ()
+        out.append(Field(name, kind, dims))
+    if not out:
+        raise SchemaError("an empty schema")
+    return tuple(out)
+
+
+def make_encoder(fields: tuple[Field, ...]):
+    """``encode(msg) -> bytes`` for messages with these fields: one generated function (a loop over the fields
+    costs twice as much at 200 Hz).  Arrays go as float64 whatever their dtype; a field that does not fit its kind
+    raises (TypeError, ValueError, struct.error, AttributeError): the caller writes that message as JSON."""
+    body, env = [], {"_d": _D.pack, "_q": _Q.pack, "_b": _B.pack, "_I": _I.pack, "_a": np.asarray, "_f8": np.float64}
+    parts = []
+    for k, f in enumerate(fields):
+        if f.kind == "float64":
+            parts.append(f"_d(m.{f.name})")
+        elif f.kind == "int64":
+            parts.append(f"_q(m.{f.name})")
+        elif f.kind == "bool":
+            parts.append(f"_b(m.{f.name})")
+        elif f.kind == "string":
+            body.append(f"    s{k} = m.{f.name}.encode()")
+            parts += [f"_I(len(s{k}))", f"s{k}"]
+        else:
+            body.append(f"    a{k} = _a(m.{f.name}, _f8)")
+            parts += [f"_I(a{k}.size)", f"a{k}.tobytes()"]
+    src = "def encode(m):\n" + "\n".join(body) + ("\n" if body else "") + f"    return b''.join(({', '.join(parts)},))\n"
+    exec(compile(src, "<vitlctl.records.ros1>", "exec"), env)  # noqa: S102 - source built from checked identifiers
+    return env["encode"]
+
+
+def make_decoder(fields: tuple[Field, ...]):
+    """``decode(data) -> dict`` (arrays as numpy arrays in their written shape; ``ValueError`` for data that does
+    not fit the schema)."""
+    d, q, b, u = _D.unpack_from, _Q.unpack_from, _B.unpack_from, _I.unpack_from
+    f8 = np.dtype("<f8")
+
+    def decode(data) -> dict:
+        out = {}
+        off = 0
+        try:
+            for f in fields:
+                kind = f.kind
+                if kind == "float64":
+                    out[f.name] = d(data, off)[0]
+                    off += 8
+                elif kind == "float64[]":
+                    (n,) = u(data, off)
+                    off += 4
+                    a = np.frombuffer(data, f8, n, off)
+                    off += 8 * n
+                    out[f.name] = a.reshape(f.shape) if f.shape and a.size == math.prod(f.shape) else a
+                elif kind == "int64":
+                    out[f.name] = q(data, off)[0]
+                    off += 8
+                elif kind == "bool":
+                    out[f.name] = b(data, off)[0]
+                    off += 1
+                else:
+                    (n,) = u(data, off)
+                    off += 4
+                    out[f.name] = bytes(data[off : off + n]).decode()
+                    off += n
+        except (struct.error, UnicodeDecodeError, ValueError) as exc:  # ValueError: numpy's, an array cut short
+            raise ValueError(f"does not fit its schema ({exc})") from None
+        if off != len(data):
+            raise ValueError(f"{len(data) - off} bytes past its schema's fields")
+        return out
+
+    return decode
