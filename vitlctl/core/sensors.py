@@ -147,13 +147,16 @@ def oracle_fix_noise(p_sc, r_sc, reference_s, depth_frac: float, lateral_frac, s
 
 def imu_sample_ok(gyro, accel, max_accel: float, max_rate: float) -> bool:
     """A finite IMU sample within the sensor's range: every |accel| <= ``max_accel`` [m/s^2], every |gyro| <=
-    ``max_rate`` [rad/s] (a NaN fails every comparison).  Pure and cheap: it runs on every 200 Hz sample."""
-    if len(accel) != 3 or len(gyro) != 3:
+    ``max_rate`` [rad/s] (a NaN fails every comparison).  Pure and cheap: it runs on every 200 Hz sample, on plain
+    floats (comparing numpy scalars one by one costs 7 us a sample)."""
+    a = accel.tolist() if isinstance(accel, np.ndarray) else list(accel)
+    g = gyro.tolist() if isinstance(gyro, np.ndarray) else list(gyro)
+    if len(a) != 3 or len(g) != 3:
         return False
-    for v in accel:
+    for v in a:
         if not -max_accel <= v <= max_accel:
             return False
-    for v in gyro:
+    for v in g:
         if not -max_rate <= v <= max_rate:
             return False
     return True

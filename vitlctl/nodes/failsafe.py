@@ -60,9 +60,10 @@ STOP_REASONS = {
 
 
 def outside(p, lo, hi) -> bool:
-    """``p`` is outside the box [lo, hi] (or not finite: a NaN fails every comparison).  Plain float comparisons: it
-    runs on every 200 Hz tick, where two numpy reductions cost 14 us."""
-    return not all(a <= v <= b for v, a, b in zip(p.tolist() if isinstance(p, np.ndarray) else p, lo, hi))
+    """``p`` (3 values) is outside the box [lo, hi] (or not finite: a NaN fails every comparison).  Plain float
+    comparisons: it runs on every 200 Hz tick, where two numpy reductions cost 14 us."""
+    x, y, z = p.tolist() if isinstance(p, np.ndarray) else p
+    return not (lo[0] <= x <= hi[0] and lo[1] <= y <= hi[1] and lo[2] <= z <= hi[2])
 
 
 class FailsafeNode(Node):
@@ -102,6 +103,7 @@ class FailsafeNode(Node):
         self._bad_times: deque[float] = deque()
         self.breaches = 0
         self._breached = False
+        self._breach_at: tuple[float, str | None] = (math.nan, None)  # (tick, what _count found outside)
         self.outages = 0
         self.recoveries = 0
         self._in_outage = False
@@ -172,7 +174,8 @@ class FailsafeNode(Node):
                 self._in_outage = True
                 self.outages += 1
         if cfg.geofence:
-            out = self._fence_breach() is not None
+            self._breach_at = (t, self._fence_breach())  # check() at the same tick reads it
+            out = self._breach_at[1] is not None
             if out and not self._breached:
                 self.breaches += 1
             self._breached = out
@@ -194,7 +197,7 @@ class FailsafeNode(Node):
         if cfg.imu_max_bad_per_s > 0 and len(self._bad_times) > cfg.imu_max_bad_per_s:
             return "imu", f"{len(self._bad_times)} bad IMU samples in the last second (limit {cfg.imu_max_bad_per_s})"
         if cfg.geofence:
-            where = self._fence_breach()
+            where = self._breach_at[1] if self._breach_at[0] == t else self._fence_breach()
             if where is not None:
                 return "geofence", (f"{where} outside the flight volume [{', '.join(f'{v:g}' for v in self.lo)}] .. "
                                     f"[{', '.join(f'{v:g}' for v in self.hi)}]")

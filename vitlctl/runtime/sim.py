@@ -34,6 +34,7 @@ class SimBus:
         self.now = 0.0
         self._heap: list = []
         self._seq = 0
+        self._routes: dict[str, tuple] = {}  # topic -> the taps, then its subscribers' on_message (built once)
 
     def publish(self, topic: str, msg: Any, delay_s: float = 0.0) -> None:
         if delay_s > 0.0:
@@ -43,11 +44,12 @@ class SimBus:
             self._deliver(topic, msg)
 
     def _deliver(self, topic: str, msg: Any) -> None:
+        route = self._routes.get(topic)
+        if route is None:
+            route = self._routes[topic] = (*self.taps, *(n.on_message for n in self.subs.get(topic, ())))
         now = self.now
-        for tap in self.taps:
-            tap(topic, msg, now)
-        for n in self.subs.get(topic, ()):
-            n.on_message(topic, msg, now)
+        for deliver in route:
+            deliver(topic, msg, now)
 
     def flush(self, t: float) -> None:
         heap = self._heap
