@@ -270,3 +270,17 @@ def test_gaussian_randomisation_is_reproducible():
     a, b = r.render_body(T_SB, np.random.default_rng(5)), r.render_body(T_SB, np.random.default_rng(5))
     c = r.render_body(T_SB, np.random.default_rng(6))
     assert np.array_equal(a.image, b.image) and not np.array_equal(a.image, c.image)
+
+
+def test_depth_order_is_the_stable_argsort_ties_included():
+    from vitlctl.render.gaussian_cpu import depth_order
+
+    rng = np.random.default_rng(7)
+    depth = (rng.random(50_000) * 40 + 0.2).astype(np.float32)
+    depth[rng.integers(0, 50_000, 5_000)] = np.float32(3.25)  # ties: the index decides, as in a stable sort
+    depth[:10] = np.float32(0.2000001)
+    idx = np.flatnonzero(rng.random(50_000) < 0.7)
+    want = idx[np.argsort(depth[idx], kind="stable")]
+    got = depth_order(depth, idx)
+    assert got.dtype == np.int64 and np.array_equal(got, want)
+    assert np.array_equal(depth_order(depth, idx[:0]), idx[:0])

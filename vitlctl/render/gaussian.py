@@ -76,8 +76,7 @@ class _CpuBackend:
         gk.preprocess(self.means, self.cov3, self.opac, self.sh, self.degree, R_CM, p_CM, campos, cam.fx, cam.fy,
                       cam.cx, cam.cy, W, H, tan_x, tan_y, self.xy, self.depth, self.conic, self.rgb, self.thr,
                       self.bbox, self.rect, self.ntiles)
-        idx = np.flatnonzero(self.ntiles)
-        order = idx[np.argsort(self.depth[idx], kind="stable")].astype(np.int64)
+        order = gk.depth_order(self.depth, np.flatnonzero(self.ntiles))
         tiles_x, tiles_y = (W + gk.TILE - 1) // gk.TILE, (H + gk.TILE - 1) // gk.TILE
         offsets, ids = gk.bin_tiles(order, self.rect, tiles_x * tiles_y, tiles_x)
         colour = np.empty((H, W, 3), np.float32)
