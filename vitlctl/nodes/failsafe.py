@@ -126,7 +126,11 @@ class FailsafeNode(Node):
         elif topic == "estimate":
             est: Estimate = msg
             cd = est.cov_diag
-            self.sigma_m = float(math.sqrt(max(np.max(cd[3:6]), 0.0))) if len(cd) >= 6 else 0.0
+            if len(cd) >= 6:  # plain floats (np.max costs 5 us at 200 Hz); a NaN gives NaN, as np.max does
+                a, b, c = cd[3:6].tolist()
+                self.sigma_m = math.sqrt(max(max(a, b, c), 0.0)) if a == a and b == b and c == c else math.nan
+            else:
+                self.sigma_m = 0.0
             self.est_x = np.asarray(est.x, float)
         elif topic == "recording":
             rec: Recording = msg
