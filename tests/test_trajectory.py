@@ -172,3 +172,19 @@ def test_stop_and_land_keeps_a_landing_under_way(outback):
     land = [seg for seg in traj.segments if seg.phase == "land"][0]
     t = land.t0 + 0.3 * land.duration_s
     assert stop_and_land(traj, t, 0.3, 1.0, cfg.vehicle.gear_height_m) is traj
+
+
+@pytest.mark.parametrize("mission,reach_m,bearing_deg,height_m", [("leg15", 15.0, 180.0, 1.5), ("quarter30", 7.5, 150.0, 1.0)])
+def test_the_wider_missions_reach_where_they_say_and_stay_in_their_geofence(mission, reach_m, bearing_deg, height_m):
+    cfg = validate(compose([f"+mission={mission}"]))
+    traj = plan(cfg.mission, cfg.vehicle.gear_height_m)
+    s = traj.sample(np.linspace(0.0, traj.duration_s, 4001))
+    d = s.pos[:, :2] - np.asarray(cfg.mission.start_xy_m)
+    far = int(np.argmax(np.linalg.norm(d, axis=1)))
+    assert np.linalg.norm(d[far]) == pytest.approx(reach_m, abs=1e-6)
+    assert np.degrees(np.arctan2(d[far, 1], d[far, 0])) == pytest.approx(bearing_deg, abs=1e-6)
+    assert s.pos[far, 2] == pytest.approx(height_m, abs=1e-6)  # the CoM's height above the deck
+    lo = np.asarray(cfg.failsafe.geofence_min_m) + cfg.failsafe.geofence_margin_m
+    hi = np.asarray(cfg.failsafe.geofence_max_m) - cfg.failsafe.geofence_margin_m
+    assert np.all(s.pos >= lo - 1e-9) and np.all(s.pos <= hi + 1e-9)
+    assert np.linalg.norm(d[-1]) < 1e-6  # back where it took off
