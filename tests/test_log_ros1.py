@@ -13,7 +13,7 @@ from mcap.reader import make_reader
 from mcap_ros1.decoder import DecoderFactory
 
 from vitlctl import messages
-from vitlctl.records import McapRecorder, read_log, read_topics
+from vitlctl.records import McapRecorder, read_log, read_log_arrays, read_topics
 from vitlctl.records.mcap_log import McapWriterTap, channel_spec
 from vitlctl.records.ros1 import SchemaError, fields_of, make_decoder, make_encoder, parse_schema, schema_text
 
@@ -108,8 +108,17 @@ def test_a_log_reads_the_same_through_our_reader_and_the_mcap_ros1_decoder(tmp_p
         for sch, ch, _m, dec in make_reader(fh, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
             assert ch.message_encoding == "ros1" and sch.encoding == "ros1msg" and sch.name.startswith("vitlctl/")
             independent.setdefault(ch.topic.lstrip("/"), []).append(dec)
+    packed, health = read_log_arrays(path)  # each topic decoded at once: the same values as the rows
+    assert health.messages == 5 * len(BINARY) and health.line() is None
     for topic, msgs in sent.items():
         assert len(ours.rows[topic]) == len(independent[topic]) == 5
+        for f in dataclasses.fields(msgs[0]):
+            want = [getattr(m, f.name) for m in msgs]
+            got = packed[topic][f.name]
+            if isinstance(want[0], np.ndarray):
+                assert got.shape == (5, *want[0].shape) and all(same(g, w) for g, w in zip(got, want)), (topic, f.name)
+            else:
+                assert list(got) == want, (topic, f.name)
         for want, row, dec in zip(msgs, ours.rows[topic], independent[topic]):
             for f in dataclasses.fields(want):
                 assert same(row[f.name], getattr(want, f.name)), (topic, f.name)
@@ -154,9 +163,13 @@ def test_ros1_data_that_does_not_fit_its_schema_is_skipped_and_counted(tmp_path)
     for k, data in enumerate([good, good[:20], good, good + b"xyz"]):
         ch.log(data, log_time=k)
     writer.close()
-    log = read_log(path)
-    assert log.health.messages == 2 and log.health.messages_skipped == 2
-    assert "2 messages that do not decode skipped" in log.health.line()
+    for health in (read_log(path).health, read_log(path, packed=True).health, read_log_arrays(path)[1]):
+        assert health.messages == 2 and health.messages_skipped == 2
+        assert "2 messages that do not decode skipped" in health.line()
+        assert "(first: a message on /imu that does not decode: does not fit its schema" in health.line()
+    cols = read_topics(path)["imu"]  # the two that fit, one at a time
+    t0 = sample(messages.ImuSample, 0).t
+    assert cols["t"].tolist() == [t0, t0] and cols["gyro"].shape == (2, 3)
 
 
 def test_a_schema_line_we_do_not_write_is_refused_by_name():

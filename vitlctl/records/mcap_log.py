@@ -663,10 +663,13 @@ def read_log_arrays(path: str | Path, topics: list[str] | None = None, recover: 
                     ) -> tuple[dict[str, dict[str, np.ndarray]], LogHealth]:
     """``read_topics``'s arrays and the log's ``LogHealth`` (chunks read and skipped, messages skipped, bytes
     salvaged)."""
-    log = read_log(path, topics, recover)
+    log = read_log(path, topics, recover, packed=True)
     if log.health.damaged:
         logging.getLogger(__name__).warning(log.health.line())
-    return {name: _columns(items, log.log_ns[name]) for name, items in log.rows.items()}, log.health
+    out = {name: _columns(items, log.log_ns[name]) for name, items in log.rows.items()}
+    for name, cols in log.columns.items():
+        out[name] = {**cols, "t_arrival": np.asarray(log.log_ns[name]) / _NS}
+    return out, log.health
 
 
 def _columns(items: list[dict], log_ns: list[int]) -> dict[str, np.ndarray]:

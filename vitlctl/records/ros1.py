@@ -156,4 +156,38 @@ def make_decoder(fields: tuple[Field, ...]):
             raise ValueError(f"{len(data) - off} bytes past its schema's fields")
         return out
 
+    decode.fields = fields  # the reader decodes a whole topic at once from these (``columns``)
     return decode
+
+
+def columns(fields: tuple[Field, ...], payloads: list) -> dict[str, np.ndarray] | None:
+    """A topic's messages decoded at once: ``{field: array stacked over messages}`` (arrays in their written shape
+    after the message axis), from one structured view of the payloads joined.  ``None`` where that does not hold:
+    a string field, payloads of different sizes, or array lengths that change (decode them one by one)."""
+    if not payloads or any(f.kind == "string" for f in fields):
+        return None
+    first = make_decoder(fields)(payloads[0])  # ValueError if it does not fit: the caller decodes one by one
+    spec, counts = [], []
+    for f in fields:
+        if f.kind == "float64[]":
+            n = len(first[f.name].reshape(-1))
+            spec += [(f"{f.name}\0n", "<u4"), (f.name, "<f8", (n,))]
+            counts.append((f"{f.name}\0n", n))
+        else:
+            spec.append((f.name, {"float64": "<f8", "int64": "<i8", "bool": "u1"}[f.kind]))
+    dtype = np.dtype(spec)
+    size = len(payloads[0])
+    if dtype.itemsize != size or any(len(p) != size for p in payloads):
+        return None
+    rec = np.frombuffer(b"".join(payloads), dtype=dtype)
+    if any(not np.all(rec[c] == n) for c, n in counts):
+        return None
+    out = {}
+    for f in fields:
+        col = rec[f.name]
+        if f.kind == "bool":
+            col = col != 0
+        elif f.kind == "float64[]" and f.shape and col.shape[1] == math.prod(f.shape):
+            col = col.reshape(len(rec), *f.shape)
+        out[f.name] = np.array(col)  # its own memory, not a view of the joined bytes
+    return out
