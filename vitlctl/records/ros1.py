@@ -118,44 +118,40 @@ def make_encoder(fields: tuple[Field, ...]):
     return env["encode"]
 
 
+def _misfit(exc: Exception):
+    raise ValueError(f"does not fit its schema ({exc})") from None
+
+
+def _past(extra: int):
+    raise ValueError(f"{extra} bytes past its schema's fields" if extra > 0 else "cut short of its schema's fields")
+
+
 def make_decoder(fields: tuple[Field, ...]):
     """``decode(data) -> dict`` (arrays as numpy arrays in their written shape; ``ValueError`` for data that does
-    not fit the schema)."""
-    d, q, b, u = _D.unpack_from, _Q.unpack_from, _B.unpack_from, _I.unpack_from
-    f8 = np.dtype("<f8")
-
-    def decode(data) -> dict:
-        out = {}
-        off = 0
-        try:
-            for f in fields:
-                kind = f.kind
-                if kind == "float64":
-                    out[f.name] = d(data, off)[0]
-                    off += 8
-                elif kind == "float64[]":
-                    (n,) = u(data, off)
-                    off += 4
-                    a = np.frombuffer(data, f8, n, off)
-                    off += 8 * n
-                    out[f.name] = a.reshape(f.shape) if f.shape and a.size == math.prod(f.shape) else a
-                elif kind == "int64":
-                    out[f.name] = q(data, off)[0]
-                    off += 8
-                elif kind == "bool":
-                    out[f.name] = b(data, off)[0]
-                    off += 1
-                else:
-                    (n,) = u(data, off)
-                    off += 4
-                    out[f.name] = bytes(data[off : off + n]).decode()
-                    off += n
-        except (struct.error, UnicodeDecodeError, ValueError) as exc:  # ValueError: numpy's, an array cut short
-            raise ValueError(f"does not fit its schema ({exc})") from None
-        if off != len(data):
-            raise ValueError(f"{len(data) - off} bytes past its schema's fields")
-        return out
-
+    not fit the schema): one generated function, as the encoder.  Field names come from a file: they are used
+    only as the dict's keys (``parse_schema`` let through identifiers alone), the function's locals are its own."""
+    env = {"_d": _D.unpack_from, "_q": _Q.unpack_from, "_b": _B.unpack_from, "_I": _I.unpack_from,
+           "_fb": np.frombuffer, "_f8": np.dtype("<f8"), "_serr": struct.error, "_misfit": _misfit, "_past": _past}
+    body = []
+    for k, f in enumerate(fields):
+        if f.kind == "float64":
+            body.append(f"v{k}, = _d(data, o); o += 8")
+        elif f.kind == "int64":
+            body.append(f"v{k}, = _q(data, o); o += 8")
+        elif f.kind == "bool":
+            body.append(f"v{k}, = _b(data, o); o += 1")
+        elif f.kind == "string":
+            body += ["n, = _I(data, o); o += 4", f"v{k} = bytes(data[o:o + n]).decode(); o += n"]
+        else:
+            body += ["n, = _I(data, o); o += 4", f"v{k} = _fb(data, _f8, n, o); o += 8 * n"]
+            if f.shape:
+                body.append(f"if n == {math.prod(f.shape)}: v{k} = v{k}.reshape({f.shape!r})")
+    src = ("def decode(data):\n    o = 0\n    try:\n" + "".join(f"        {line}\n" for line in body)
+           + "    except (_serr, UnicodeDecodeError, ValueError) as exc:\n        _misfit(exc)\n"
+           + "    if o != len(data):\n        _past(len(data) - o)\n"
+           + "    return {" + ", ".join(f"{f.name!r}: v{k}" for k, f in enumerate(fields)) + "}\n")
+    exec(compile(src, "<vitlctl.records.ros1 decoder>", "exec"), env)  # noqa: S102 - locals of its own, names as keys
+    decode = env["decode"]
     decode.fields = fields  # the reader decodes a whole topic at once from these (``columns``)
     return decode
 
