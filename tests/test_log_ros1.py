@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import struct
 
 import foxglove
 import numpy as np
@@ -177,3 +178,26 @@ def test_a_schema_line_we_do_not_write_is_refused_by_name():
         parse_schema("float64 t\nuint8[] data\n")
     with pytest.raises(SchemaError, match="empty"):
         parse_schema("\n")
+
+
+def test_the_fast_path_writes_the_bytes_of_the_plain_one_whatever_the_arrays_are():
+    rng = np.random.default_rng(2)
+    first = sample(messages.State, 0)
+    fields = fields_of(messages.State, first)
+    plain, fast = make_encoder(fields), make_encoder(fields, first)
+    odd = [
+        sample(messages.State, 1),  # the fast path itself
+        dataclasses.replace(first, x=[1, 2, 3]),  # a list
+        dataclasses.replace(first, v=np.arange(3)),  # integers
+        dataclasses.replace(first, R=rng.normal(size=(3, 3)).astype(np.float32)),  # float32
+        dataclasses.replace(first, omega=rng.normal(size=6)[::2]),  # not contiguous
+        dataclasses.replace(first, specific_force=rng.normal(size=5)),  # another length than the first message's
+        dataclasses.replace(first, rotor_speed=rng.normal(size=4).astype(">f8")),  # big-endian
+    ]
+    for msg in odd:
+        assert fast(msg) == plain(msg)
+    back = make_decoder(fields)(fast(odd[5]))
+    assert back["specific_force"].shape == (5,)
+    for bad in (dataclasses.replace(first, t=None), dataclasses.replace(first, x=["a", "b", "c"])):
+        with pytest.raises((TypeError, ValueError, struct.error)):
+            fast(bad)

@@ -310,7 +310,7 @@ def channel_spec(msg: Any) -> tuple[str, str, bytes, Any]:
         return name, "json", orjson.dumps(image_schema()), None
     fields = ros1.fields_of(cls, msg)
     if fields is not None:
-        encode = ros1.make_encoder(fields)
+        encode = ros1.make_encoder(fields, msg)
         try:
             encode(msg)
         except ENCODE_ERRORS:
@@ -553,14 +553,15 @@ class McapRecorder:
             return
         n = len(many)
         enc = self._enc
+        cids, times, msgs = zip(*many)
         try:
-            datas = [enc[c](m) for c, _t, m in many]
-            ids = np.fromiter((m[0] for m in many), dtype="<u2", count=n)
+            datas = [enc[c](m) for c, m in zip(cids, msgs)]
+            ids = np.array(cids, dtype="<u2")
         except ENCODE_ERRORS:  # a message that does not fit its binary schema: it goes to the topic's JSON twin
-            pairs = [self._encode_one(c, m) for c, _t, m in many]
-            ids = np.fromiter((p[0] for p in pairs), dtype="<u2", count=n)
+            pairs = [self._encode_one(c, m) for c, m in zip(cids, msgs)]
+            ids = np.array([p[0] for p in pairs], dtype="<u2")
             datas = [p[1] for p in pairs]
-        stamps = (np.fromiter((m[1] for m in many), dtype=np.float64, count=n) * _NS).astype("<i8")
+        stamps = (np.array(times, dtype=np.float64) * _NS).astype("<i8")
         np.maximum(stamps, 0, out=stamps)
         lens = np.fromiter(map(len, datas), dtype="<u4", count=n)
         payload = b"".join((_N.pack(n), ids.tobytes(), stamps.tobytes(), lens.tobytes(), *datas))

@@ -94,26 +94,47 @@ def parse_schema(text: str) -> tuple[Field, ...]:
     return tuple(out)
 
 
-def make_encoder(fields: tuple[Field, ...]):
+def make_encoder(fields: tuple[Field, ...], sample=None):
     """``encode(msg) -> bytes`` for messages with these fields: one generated function (a loop over the fields
-    costs twice as much at 200 Hz).  Arrays go as float64 whatever their dtype; a field that does not fit its kind
-    raises (TypeError, ValueError, struct.error, AttributeError): the caller writes that message as JSON."""
-    body, env = [], {"_d": _D.pack, "_q": _Q.pack, "_b": _B.pack, "_I": _I.pack, "_a": np.asarray, "_f8": np.float64}
-    parts = []
+    costs twice as much at 200 Hz).  Arrays go as float64 whatever their dtype.  With a ``sample`` message, arrays
+    that are float64 and of the sample's sizes take a fast path (their counts packed once, no conversion: 1.0
+    against 1.8 us for a ``State``).  A field that does not fit its kind raises (TypeError, ValueError,
+    struct.error, AttributeError): the caller writes that message as JSON."""
+    env = {"_d": _D.pack, "_q": _Q.pack, "_b": _B.pack, "_I": _I.pack, "_a": np.asarray, "_f8": np.float64,
+           "_F8": np.dtype(np.float64)}
+    body, parts, fast, checks = [], [], [], []
     for k, f in enumerate(fields):
         if f.kind == "float64":
             parts.append(f"_d(m.{f.name})")
+            fast.append(f"_d(m.{f.name})")
         elif f.kind == "int64":
             parts.append(f"_q(m.{f.name})")
+            fast.append(f"_q(m.{f.name})")
         elif f.kind == "bool":
             parts.append(f"_b(m.{f.name})")
+            fast.append(f"_b(m.{f.name})")
         elif f.kind == "string":
             body.append(f"    s{k} = m.{f.name}.encode()")
             parts += [f"_I(len(s{k}))", f"s{k}"]
+            fast += [f"_I(len(s{k}))", f"s{k}"]
         else:
             body.append(f"    a{k} = _a(m.{f.name}, _f8)")
             parts += [f"_I(a{k}.size)", f"a{k}.tobytes()"]
-    src = "def encode(m):\n" + "\n".join(body) + ("\n" if body else "") + f"    return b''.join(({', '.join(parts)},))\n"
+            if sample is not None:
+                n = int(np.asarray(getattr(sample, f.name), dtype=np.float64).size)
+                env[f"_c{k}"] = _I.pack(n)
+                checks.append(f"r{k}.dtype == _F8 and r{k}.size == {n}")  # == : numba's float64 is equal, not the same object
+                fast += [f"_c{k}", f"r{k}.tobytes()"]
+    src = "def encode(m):\n"
+    if sample is not None:
+        arrays = [(k, f) for k, f in enumerate(fields) if f.kind == "float64[]"]
+        strings = "".join(f"        s{k} = m.{f.name}.encode()\n" for k, f in enumerate(fields) if f.kind == "string")
+        src += ("    try:\n" + "".join(f"        r{k} = m.{f.name}\n" for k, f in arrays)
+                + (f"        if {' and '.join(checks)}:\n" if checks else "        if True:\n")
+                + strings.replace("        ", "            ")
+                + f"            return b''.join(({', '.join(fast)},))\n"
+                + "    except AttributeError:\n        pass\n")
+    src += "\n".join(body) + ("\n" if body else "") + f"    return b''.join(({', '.join(parts)},))\n"
     exec(compile(src, "<vitlctl.records.ros1>", "exec"), env)  # noqa: S102 - source built from checked identifiers
     return env["encode"]
 
