@@ -201,3 +201,25 @@ def test_the_fast_path_writes_the_bytes_of_the_plain_one_whatever_the_arrays_are
     for bad in (dataclasses.replace(first, t=None), dataclasses.replace(first, x=["a", "b", "c"])):
         with pytest.raises((TypeError, ValueError, struct.error)):
             fast(bad)
+
+
+def test_a_ros1_channel_whose_schema_was_lost_is_counted_not_ignored(tmp_path):
+    from mcap.writer import Writer
+
+    fields = fields_of(messages.ImuSample, sample(messages.ImuSample, 0))
+    good = make_encoder(fields)(sample(messages.ImuSample, 0))
+    path = tmp_path / "lost.mcap"
+    with open(path, "wb") as fh:
+        w = Writer(fh)
+        w.start()
+        sid = w.register_schema("vitlctl/ImuSample", "ros1msg", schema_text(fields).encode())
+        ours = w.register_channel("/imu", "ros1", sid)
+        lost = w.register_channel("/mocap", "ros1", sid + 7)  # a schema id with no schema record
+        for k in range(3):
+            w.add_message(ours, k, good, k)
+            w.add_message(lost, k, good, k)
+        w.finish()
+    log = read_log(path)
+    assert len(log.rows["imu"]) == 3 and "mocap" not in log.rows
+    assert log.health.messages == 3 and log.health.messages_skipped == 3
+    assert "(first: a message on /mocap that does not decode: its schema (id 8) was lost)" in log.health.line()

@@ -157,9 +157,11 @@ class _Decoders:
             return None
         dec = self._ros1.get(schema_id)
         if dec is None:
-            name, sch_encoding, data = self.schemas.get(schema_id, ("", "", b""))
+            if schema_id not in self.schemas:  # its schema record was in a corrupt chunk: counted, not ignored
+                return _undecodable(f"its schema (id {schema_id}) was lost")
+            name, sch_encoding, data = self.schemas[schema_id]
             if not name.startswith(SCHEMA_PREFIX):
-                return None  # not ours, or its schema record was in a corrupt chunk
+                return None  # not one of ours
             try:
                 if sch_encoding != "ros1msg":
                     raise SchemaError(f"schema encoding {sch_encoding!r}")
