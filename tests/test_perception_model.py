@@ -230,3 +230,18 @@ def test_every_bad_checkpoint_is_one_line_naming_the_file_and_code_is_never_run(
     out = cli("eval", "perception", "-n", "1", "--checkpoint", str(code))
     text = out.stdout + out.stderr
     assert out.returncode == 2 and f"{code}: refused" in text and "Traceback" not in text, text
+
+
+def test_training_uses_bfloat16_only_where_the_machine_computes_it_natively(monkeypatch):
+    import types
+
+    from vitlctl.perception.train import native_bf16
+
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    for native in (False, True):
+        monkeypatch.setattr(torch.ops, "mkldnn", types.SimpleNamespace(_is_mkldnn_bf16_supported=lambda n=native: n))
+        assert native_bf16() is native
+    monkeypatch.setattr(torch.ops, "mkldnn", types.SimpleNamespace())  # a torch without the check: float32
+    assert native_bf16() is False
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    assert native_bf16() is True

@@ -60,6 +60,26 @@ def test_envelopes_round_trip_through_the_dicts_checkpoints_store():
     assert CacheSpec(10, 1, 2, TRAIN_ENVELOPE).key() != CacheSpec(10, 1, 2, FLIGHT_VOLUME).key()
 
 
+def test_the_flight_envelope_draws_from_both_parts_and_holds_what_either_holds():
+    from vitlctl.perception.data import FLIGHT_ENVELOPE, EnvelopeUnion, envelope_to_dict
+
+    d = envelope_to_dict(FLIGHT_ENVELOPE)
+    assert envelope_from_dict(json.loads(json.dumps(d))) == FLIGHT_ENVELOPE  # what a checkpoint stores, read back
+    assert envelope_to_dict(TRAIN_ENVELOPE) == json.loads(json.dumps(__import__("dataclasses").asdict(TRAIN_ENVELOPE)))
+    keys = {CacheSpec(10, 1, 2, e).key() for e in (TRAIN_ENVELOPE, FLIGHT_VOLUME, FLIGHT_ENVELOPE)}
+    assert len(keys) == 3
+    picks = [FLIGHT_ENVELOPE.pick(np.random.default_rng([1, i])) for i in range(2000)]
+    share = sum(p is TRAIN_ENVELOPE for p in picks) / len(picks)
+    assert abs(share - 0.35) < 0.035 and all(p in (TRAIN_ENVELOPE, FLIGHT_VOLUME) for p in picks)
+    deck = Pose.from_xyz_rpy_deg([-0.5, 0.0, 0.3], [0, 0, 0])  # over the deck: the corridor's, not the volume's
+    far = Pose.from_xyz_rpy_deg([-20.0, 0.0, 3.0], [0, 0, 0])  # 20 m astern: the volume's, not the corridor's
+    assert TRAIN_ENVELOPE.contains(deck) and not FLIGHT_VOLUME.contains(deck) and FLIGHT_ENVELOPE.contains(deck)
+    assert FLIGHT_VOLUME.contains(far) and not TRAIN_ENVELOPE.contains(far) and FLIGHT_ENVELOPE.contains(far)
+    assert not FLIGHT_ENVELOPE.contains(Pose.from_xyz_rpy_deg([-40.0, 0.0, 3.0], [0, 0, 0]))
+    with pytest.raises(ValueError, match="one non-negative weight per part"):
+        EnvelopeUnion((TRAIN_ENVELOPE,), (0.5, 0.5))
+
+
 def test_a_volume_data_set_draws_its_lighting_and_stores_what_it_drew(tmp_path):
     cache = build_cache(CacheSpec(n=3, seed=5, factor=4, envelope=FLIGHT_VOLUME), root=tmp_path, workers=1)
     from vitlctl.perception.data import make_renderer, render_sample

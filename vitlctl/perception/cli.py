@@ -35,7 +35,9 @@ def train_cmd(
     keep_every: int = typer.Option(0, help="Also keep checkpoints/step_N.pt every this many steps (0: never)."),
     val_every: int = typer.Option(250, help="Validate (and update val.csv/json/png) every this many steps."),
     threads: int = typer.Option(2, help="torch threads."),
-    bf16: bool = typer.Option(True, help="bfloat16 autocast for the backbone (the heads stay float32)."),
+    bf16: bool = typer.Option(None, help="bfloat16 autocast for the backbone (the heads stay float32); default: where "
+                              "the CPU computes bfloat16 natively (AVX-512 BF16 or AMX; on an AVX2 CPU it is emulated, "
+                              "8x slower than float32) or on a GPU."),
     depth: int = typer.Option(18, help="ResNet depth: 18, 34 or 50."),
     width: float = typer.Option(0.5, help="ResNet channel multiplier."),
     d_model: int = typer.Option(128, help="Transformer width."),
@@ -52,11 +54,12 @@ def train_cmd(
     ship_to: Path = typer.Option(None, help="Also write the EMA weights as an inference checkpoint here."),
     envelope: str = typer.Option("corridor", help="Where the frames are drawn: corridor (the outback corridor, "
                                  "data.TRAIN_ENVELOPE) or volume (the flight volume, volume.FLIGHT_VOLUME: 2-25 m, "
-                                 "3-45 deg up, +-60 deg about the stern axis, -1.5..+1 EV)."),
+                                 "3-45 deg up, +-60 deg about the stern axis, -1.5..+1 EV) or flight (both: "
+                                 "data.FLIGHT_ENVELOPE, 35 % corridor, 65 % volume)."),
 ):
     """Train TNN-MO on the project's own renders (seeded, resumable, validation curve in the run folder)."""
     from vitlctl.perception.model import TnnmoModelConfig
-    from vitlctl.perception.train import TrainConfig, default_run_dir, export_weights, train
+    from vitlctl.perception.train import TrainConfig, default_run_dir, export_weights, native_bf16, train
 
     for name, v in (("steps", steps), ("batch-size", batch_size), ("n-train", n_train), ("threads", threads),
                     ("checkpoint-every", checkpoint_every), ("val-every", val_every)):
@@ -87,7 +90,8 @@ def train_cmd(
                                  decoder_layers=layers, n_heads=max(1, d_model // 32), ffn_dim=4 * d_model)
         cfg = TrainConfig(steps=steps, batch_size=batch_size, lr=lr, warmup_steps=warmup_steps, n_train=n_train, seed=seed, train_seed=data_seed,
                           val_seed=data_seed + 1, checkpoint_every=checkpoint_every, keep_every=keep_every,
-                          val_every=val_every, threads=threads, bf16=bf16, max_minutes=max_minutes, model=model,
+                          val_every=val_every, threads=threads,
+                          bf16=native_bf16() if bf16 is None else bf16, max_minutes=max_minutes, model=model,
                           gaussian_fraction=gaussian_fraction, n_train_gaussian=n_train_gaussian,
                           gaussian_seed=gaussian_seed, init=str(init) if init else "", envelope=envelope)
     from vitlctl.config import ConfigError

@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from vitlctl.frames import Pose
-from vitlctl.perception.volume import FlightVolume
+from vitlctl.perception.volume import FLIGHT_VOLUME, FlightVolume
 from vitlctl.scene.ship import COMPONENTS, KEYPOINTS_PER_COMPONENT
 
 N_COMPONENTS = len(COMPONENTS)
@@ -69,16 +69,56 @@ class PoseEnvelope:
         return PoseEnvelope(**{k: tuple(v) if isinstance(v, (list, tuple)) else v for k, v in d.items()})
 
 
-def envelope_from_dict(d: dict) -> PoseEnvelope | FlightVolume:
-    """A ``PoseEnvelope`` or a ``volume.FlightVolume`` from the dict a checkpoint or a cache stores."""
+@dataclass(frozen=True)
+class EnvelopeUnion:
+    """Several envelopes as one: a frame is drawn from part ``i`` with probability ``weights[i]`` (by the
+    frame's own generator, so a data set stays a function of its seed), and a pose is inside when any part
+    holds it."""
+
+    parts: tuple  # of PoseEnvelope | volume.FlightVolume
+    weights: tuple[float, ...]
+    kind: str = "union"
+
+    def __post_init__(self):
+        if not self.parts or len(self.parts) != len(self.weights) or min(self.weights) < 0 or sum(self.weights) <= 0:
+            raise ValueError(f"EnvelopeUnion: one non-negative weight per part, got {len(self.parts)} parts and "
+                             f"weights {self.weights}")
+
+    def pick(self, rng: np.random.Generator):
+        """The part the next frame is drawn from."""
+        w = np.asarray(self.weights, dtype=float)
+        return self.parts[int(np.searchsorted(np.cumsum(w / w.sum()), rng.random(), side="right").clip(0, len(w) - 1))]
+
+    def contains(self, T_SB: Pose, margin_m: float = 0.0, margin_deg: float = 0.0) -> bool:
+        return any(p.contains(T_SB, margin_m, margin_deg) for p in self.parts)
+
+
+def envelope_to_dict(env) -> dict:
+    """The JSON-able dict a checkpoint, a cache or a report stores of an envelope (``envelope_from_dict``'s inverse)."""
+    d = asdict(env)
+    if isinstance(env, EnvelopeUnion):
+        d["parts"] = [envelope_to_dict(p) for p in env.parts]
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
+
+
+def envelope_from_dict(d: dict) -> PoseEnvelope | FlightVolume | EnvelopeUnion:
+    """A ``PoseEnvelope``, a ``volume.FlightVolume`` or an ``EnvelopeUnion`` of them from the dict a checkpoint
+    or a cache stores."""
     d = dict(d)
-    if d.pop("kind", "") == "volume":
+    kind = d.pop("kind", "")
+    if kind == "union":
+        return EnvelopeUnion(tuple(envelope_from_dict(p) for p in d["parts"]), tuple(float(w) for w in d["weights"]))
+    if kind == "volume":
         return FlightVolume(**{k: tuple(v) if isinstance(v, (list, tuple)) else v for k, v in d.items()})
     return PoseEnvelope.from_dict(d)
 
 
 TRAIN_ENVELOPE = PoseEnvelope()
 """The outback leg (x = 0 .. -7.5 m at 1 m, facing the bow) and well beyond, 0.1 .. 2.5 m high."""
+
+FLIGHT_ENVELOPE = EnvelopeUnion((TRAIN_ENVELOPE, FLIGHT_VOLUME), (0.35, 0.65))
+"""The flight volume and the corridor over the deck: the volume starts 2 m from the landing spot, and a
+flight takes off from the deck and lands on it, so a checkpoint for whole flights sees both."""
 
 MISSION_ENVELOPE = PoseEnvelope(
     x_m=(-7.5, 0.0), y_m=(-0.3, 0.3), z_m=(0.1, 1.2), yaw_deg=(-5.0, 5.0), roll_deg=(-5.0, 5.0),
@@ -127,12 +167,14 @@ class Sample:
 def render_sample(renderer, env, seed: int, index: int, factor: int = 1) -> Sample:
     """Frame ``index`` of the data set ``seed``: pose and appearance from ``default_rng([seed, index])``.
 
-    ``env`` is a ``PoseEnvelope`` (the look's exposure as the renderer randomises it) or a
-    ``volume.FlightVolume`` (which draws the exposure too)."""
+    ``env`` is a ``PoseEnvelope`` (the look's exposure as the renderer randomises it), a
+    ``volume.FlightVolume`` (which draws the exposure too) or an ``EnvelopeUnion`` (a part drawn first)."""
     from dataclasses import replace
 
     rng = np.random.default_rng([seed, index])
     ev = float("nan")
+    if isinstance(env, EnvelopeUnion):
+        env = env.pick(rng)
     if isinstance(env, FlightVolume):
         T_SB, ev = env.sample(rng)
         look = replace(renderer.appearance(rng), exposure_ev=ev)
@@ -163,7 +205,7 @@ class CacheSpec:
     n: int
     seed: int
     factor: int
-    envelope: PoseEnvelope  # or a volume.FlightVolume
+    envelope: PoseEnvelope  # or a volume.FlightVolume or an EnvelopeUnion
     width_px: int = 640
     height_px: int = 480
     version: int = 1
@@ -176,6 +218,7 @@ class CacheSpec:
     def key(self) -> str:
         """Folder name: a mesh data set keeps the key it had before specs named their renderer."""
         d = asdict(self)
+        d["envelope"] = envelope_to_dict(self.envelope)
         tag = ""
         if self.renderer == "mesh":
             del d["renderer"]

@@ -36,7 +36,7 @@ from scipy.stats import chi2
 
 from vitlctl.core import so3
 from vitlctl.frames import Pose
-from vitlctl.perception.data import EVAL_SEED, MISSION_ENVELOPE, PoseEnvelope, render_sample
+from vitlctl.perception.data import EVAL_SEED, MISSION_ENVELOPE, PoseEnvelope, envelope_to_dict, render_sample
 from vitlctl.scene.ship import COMPONENTS
 
 SHIP_REFERENCE_M = (8.0, 0.0, 2.5)
@@ -174,8 +174,8 @@ def evaluate(estimator, n: int = 200, seed: int = EVAL_SEED, envelope: PoseEnvel
         "per_component": per_component,
         "no_fix": estimator.summary()["no_fix"],
         "seed": int(seed),
-        "envelope": {k: list(v) if isinstance(v, tuple) else v for k, v in envelope.__dict__.items()},
-        "training_envelope": {k: list(v) if isinstance(v, tuple) else v for k, v in estimator.envelope.__dict__.items()},
+        "envelope": envelope_to_dict(envelope),
+        "training_envelope": envelope_to_dict(estimator.envelope),
         "checkpoint": str(estimator.checkpoint),
     }
 

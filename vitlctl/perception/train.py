@@ -45,12 +45,14 @@ import torch.nn.functional as F
 
 from vitlctl.config import ConfigError
 
-from vitlctl.perception.data import MIN_VISIBLE_FOR_PRESENCE, TRAIN_ENVELOPE, CacheSpec, FrameCache, build_cache
+from vitlctl.perception.data import (FLIGHT_ENVELOPE, MIN_VISIBLE_FOR_PRESENCE, TRAIN_ENVELOPE, CacheSpec, FrameCache,
+                                    build_cache, envelope_to_dict)
 from vitlctl.perception.volume import FLIGHT_VOLUME
 from vitlctl.perception.model import FRAME_HEIGHT, FRAME_WIDTH, Tnnmo, TnnmoModelConfig, count_parameters
 
 CHECKPOINT_VERSION = 1
-ENVELOPES = ("corridor", "volume")  # TrainConfig.envelope: data.TRAIN_ENVELOPE, volume.FLIGHT_VOLUME
+ENVELOPES = ("corridor", "volume", "flight")  # TrainConfig.envelope: data.TRAIN_ENVELOPE, volume.FLIGHT_VOLUME,
+# data.FLIGHT_ENVELOPE
 
 
 @dataclass
@@ -82,14 +84,15 @@ class TrainConfig:
     n_val_gaussian: int = 200
     gaussian_seed: int = 101  # seed of the Gaussian training frames; their validation set uses gaussian_seed + 1
     init: str = ""  # checkpoint (training or inference) whose weights and architecture the run starts from
-    envelope: str = "corridor"  # where the frames are drawn: corridor (data.TRAIN_ENVELOPE) or volume (FLIGHT_VOLUME)
+    envelope: str = "corridor"  # where the frames are drawn: corridor (data.TRAIN_ENVELOPE), volume (FLIGHT_VOLUME)
+    # or flight (data.FLIGHT_ENVELOPE: both)
     model: TnnmoModelConfig = field(default_factory=TnnmoModelConfig)
 
     def data_envelope(self):
         """The poses (and, for the volume, the lighting) this run's frames are drawn from."""
         if self.envelope not in ENVELOPES:
             raise ValueError(f"envelope: one of {', '.join(ENVELOPES)}, got {self.envelope!r}")
-        return FLIGHT_VOLUME if self.envelope == "volume" else TRAIN_ENVELOPE
+        return {"corridor": TRAIN_ENVELOPE, "volume": FLIGHT_VOLUME, "flight": FLIGHT_ENVELOPE}[self.envelope]
 
     @staticmethod
     def from_dict(d: dict) -> "TrainConfig":
@@ -195,7 +198,7 @@ def save_checkpoint(path: Path, *, model: Tnnmo, ema: Tnnmo, opt, step: int, cfg
         "version": CHECKPOINT_VERSION, "step": step, "model_config": cfg.model.to_dict(), "train_config": asdict(cfg),
         "model": model.state_dict(), "ema": ema.state_dict(), "optimizer": opt.state_dict(),
         "numpy_rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state(), "history": history,
-        "elapsed_s": elapsed_s, "envelope": asdict(cfg.data_envelope()),
+        "elapsed_s": elapsed_s, "envelope": envelope_to_dict(cfg.data_envelope()),
     }, tmp)
     tmp.replace(path)
 
@@ -239,7 +242,7 @@ def export_weights(checkpoint: Path, out: Path, note: dict | None = None) -> Pat
     out.parent.mkdir(parents=True, exist_ok=True)
     torch.save({"version": CHECKPOINT_VERSION, "kind": "tnnmo-weights", "model_config": ck["model_config"],
                 "state_dict": state, "step": ck["step"], "train_config": ck["train_config"], "note": note or {},
-                "envelope": ck.get("envelope", asdict(TRAIN_ENVELOPE))}, out)
+                "envelope": ck.get("envelope", envelope_to_dict(TRAIN_ENVELOPE))}, out)
     return out
 
 
@@ -261,6 +264,19 @@ def load_model(path: str | Path, map_location: str = "cpu") -> tuple[Tnnmo, dict
 
 
 @torch.no_grad()
+def native_bf16() -> bool:
+    """Whether this machine computes bfloat16 natively (oneDNN's check: AVX-512 BF16 or AMX), or has a GPU.
+
+    Where it does not, autocast emulates bfloat16: a training step on an AVX2 CPU measured 15.2 s against
+    1.9 s in float32 (16 frames, 2 threads), so training defaults to float32 there."""
+    if torch.cuda.is_available():
+        return True
+    try:
+        return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    except (AttributeError, RuntimeError):
+        return False
+
+
 def validate(model: Tnnmo, cache: FrameCache, n: int, bf16: bool = False, batch_size: int = 32) -> dict:
     """Keypoint error [px, full resolution] on visible keypoints and presence accuracy over the first ``n`` frames."""
     model.eval()
@@ -437,7 +453,7 @@ def train(cfg: TrainConfig | None, run_dir: Path, resume: Path | None = None, ca
     for p in ema.parameters():
         p.requires_grad_(False)
     log(f"TNN-MO: {count_parameters(model):,} parameters, input {model.input_size[1]}x{model.input_size[0]}, "
-        f"{len(train_cache)} training frames"
+        f"{len(train_cache)} training frames, {'bfloat16' if cfg.bf16 else 'float32'} backbone"
         + (f" + {len(gtrain_cache)} Gaussian-renderer frames ({cfg.gaussian_fraction:.0%} of each batch)"
            if gtrain_cache is not None and cfg.gaussian_fraction > 0 else ""))
 
