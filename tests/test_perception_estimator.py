@@ -197,6 +197,26 @@ def test_beyond_its_training_envelope_it_says_no_fix_rather_than_a_wrong_one(est
     assert set(reasons) <= {"", "components_disagree", "outside_envelope", "pnp_failed", "no_confident_component"}
 
 
+def test_the_flight_checkpoint_fixes_the_15_m_leg_the_corridor_one_refuses(estimator, renderer):
+    """checkpoints/tnnmo_flight_cpu.pt, trained over the flight volume and the deck (data.FLIGHT_ENVELOPE):
+    on the same 15 m leg as above it gives fixes where the corridor checkpoint says outside_envelope."""
+    from vitlctl.perception.data import FLIGHT_ENVELOPE
+
+    flight = TnnmoEstimator(DEFAULT_CHECKPOINT.parent / "tnnmo_flight_cpu.pt", threads=2)
+    assert flight.envelope == FLIGHT_ENVELOPE
+    rng = np.random.default_rng(15)
+    fixes = refused_by_corridor = 0
+    for x in np.arange(-9.5, -15.01, -0.5):  # 1.5 m up, as the leg15 mission flies
+        frame = renderer.render_body(Pose.from_xyz_rpy_deg([x, 0.0, 1.5], [0.0, 0.0, 0.0]), rng)
+        refused_by_corridor += estimator.estimate_detailed(frame.image, 0.0).reason != ""
+        d = flight.estimate_detailed(frame.image, 0.0)
+        if d.fix is not None:
+            fixes += 1
+            e_m, pct, deg = pose_errors(frame.T_SC, d.fix.R, d.fix.p)
+            assert pct <= 5.0 and deg <= 10.0, (x, e_m, pct, deg)  # measured: at most 2.6 % and 1.5 deg
+    assert refused_by_corridor >= 10 and fixes >= 10, (refused_by_corridor, fixes)  # measured: 12 and 12 of 12
+
+
 def test_the_evaluation_counts_correct_fixes_and_gross_errors_apart(estimator, renderer):
     res = evaluate(estimator, n=12, seed=EVAL_SEED + 1, renderer=renderer)
     assert res["detection_rate"] + res["gross_error_rate"] == pytest.approx(res["fix_rate"])
