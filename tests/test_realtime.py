@@ -477,8 +477,13 @@ def test_both_runtimes_fly_the_same_hover_alike_with_a_plugins_node_in_a_role_of
                                       f"runtime.base_port={free_base_port()}"]), tmp_path / "rt").metrics
     assert sim["stop_reason"] == rt["stop_reason"] == "mission_complete"
     w_sim, w_rt = sim["nodes"]["imu_watch"], rt["nodes"]["imu_watch"]
-    for w, m in ((w_sim, sim), (w_rt, rt)):  # every 200 Hz sample, none missing, in both runtimes
-        assert abs(w["samples"] - 200 * m["duration_s"]) <= 0.02 * 200 * m["duration_s"] and w["gaps"] == 0, w
+    # every 200 Hz sample the plant sent reaches the node in both runtimes: in real time the only samples missing are
+    # those the plant counted as not sent (ticks caught up after the OS held it past 4 periods: CI saw one 25 ms gap
+    # on a loaded machine) or a queue limit dropped (counted)
+    lost_rt = rt["timing"]["caught_up_ticks"] + rt["queues"]["by_process"].get("monitor", 0)
+    for w, m, lost in ((w_sim, sim, 0), (w_rt, rt, lost_rt)):
+        assert abs(w["samples"] - 200 * m["duration_s"]) <= 0.02 * 200 * m["duration_s"], w
+        assert w["gaps"] <= lost and w["max_gap_s"] <= 0.005 * (lost + 1) + 1e-6, (w, lost)
     assert "monitor" in json.loads((tmp_path / "rt" / "metrics.json").read_text())["processes"]
     for part in ("estimation", "control"):
         for q in ("position", "velocity"):

@@ -488,7 +488,11 @@ def realtime_metrics(typed: VitlConfig, out_dir: Path, info, wall_s: float) -> d
     metrics["log"] = [h.as_json() for h in health]
     by_process = {name: int(st.get("queue_dropped", 0)) for name, st in status.items()}  # what queue limits dropped
     metrics["queues"] = {"dropped": sum(by_process.values()), "by_process": by_process}
-    timing = {"deadline_misses_200hz": sum(int(st.get("deadline_misses_200hz", 0)) for st in node_procs)}
+    timing = {"deadline_misses_200hz": sum(int(st.get("deadline_misses_200hz", 0)) for st in node_procs),
+              # the clock-ticked processes (the plant): ticks run late, and ticks run to catch up after the OS held
+              # the process past IMU_GAP_TICKS periods, whose sensor samples were not sent (stamped in the past)
+              "late_ticks": sum(int(st.get("late_ticks", 0)) for st in node_procs),
+              "caught_up_ticks": sum(int(st.get("caught_up_ticks", 0)) for st in node_procs)}
     if "fix" in topics:
         fx = topics["fix"]
         arrivals = np.sort(fx["t_arrival"])
