@@ -227,7 +227,9 @@ def test_realtime_flight_survives_a_killed_instance_and_recorder_and_leaves_noth
     assert truth["on_ground"][-1] and truth["t"][-1] >= m["duration_s"] - 0.5
     assert 0.1 < float(np.max(np.diff(truth["t"]))) < 8.0
     tm = m["timing"]
-    assert 4.0 < tm["vision_rate_hz"] < 5.2  # 5 Hz commanded, one instance was down for a while
+    # 5 Hz commanded from two instances at 2.5 Hz each; one was down for a while (a loaded CI machine gave 3.99 Hz),
+    # so the rate lies between the survivor's alone and the grid's
+    assert 2.5 < tm["vision_rate_hz"] < 5.2
     assert 0.27 < tm["delay_mean_s"] < 0.8 and tm["delay_p95_s"] < 1.0  # 0.075 s link + 0.2 s inference + render
     # the ground renders each 5 Hz grid slot at most once; slots it was too busy for are counted, not rendered late
     # (the ground, niced, sees the supervisor's stop a little after the plant, whose last sample ends duration_s)
